@@ -5,7 +5,7 @@ use std::collections::hash_map::DefaultHasher;
 use std::hash::{Hash, Hasher};
 
 use bpc_sim::bench::Bench;
-use bpc_sim::plant::jitter::DofJitter;
+use bpc_sim::plant::jitter::Jitter;
 use bpc_sim::plant::random::Noise;
 use bpc_sim::plant::{Plant, PlantFaults};
 use bpc_sim::theory::Theory;
@@ -46,9 +46,9 @@ fn same_seed_gives_bit_identical_streams_and_different_seeds_differ() {
 }
 
 fn settle(plant: &mut Plant, volts: [f64; 4], n: usize) -> bpc_sim::plant::PlantSample {
-    let mut last = plant.step(volts);
+    let mut last = *plant.step(volts);
     for _ in 1..n {
-        last = plant.step(volts);
+        last = *plant.step(volts);
     }
     last
 }
@@ -144,16 +144,18 @@ fn losing_the_beam_collapses_the_quadrant_sum() {
     assert!(lit > 1.0 && dark.abs() < 1e-9, "{lit} {dark}");
 }
 
-/// RMS of a jitter DOF over `seconds` at 1 kHz (the spectra are rate-independent
-/// below Nyquist).
-fn jitter_rms(spec: &bpc_sim::plant::jitter::DofJitterSpec, seconds: f64, seed: u64) -> f64 {
+/// RMS of each jitter DOF `[x, y, θy, θx]` over `seconds` at 1 kHz (the spectra
+/// are rate-independent below Nyquist).
+fn jitter_rms(specs: &bpc_sim::plant::JitterSpecs, seconds: f64, seed: u64) -> [f64; 4] {
     let dt = 1e-3;
-    let mut g = DofJitter::new(spec, dt);
+    let mut g = Jitter::new(specs, dt);
     let mut noise = Noise::new(seed);
     let n = (seconds / dt) as usize;
-    let xs: Vec<f64> = (0..n).map(|_| g.step(&mut noise)).collect();
-    let mean = xs.iter().sum::<f64>() / n as f64;
-    (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64).sqrt()
+    let xs: Vec<[f64; 4]> = (0..n).map(|_| g.step(&mut noise)).collect();
+    std::array::from_fn(|d| {
+        let mean = xs.iter().map(|x| x[d]).sum::<f64>() / n as f64;
+        (xs.iter().map(|x| (x[d] - mean).powi(2)).sum::<f64>() / n as f64).sqrt()
+    })
 }
 
 #[test]
@@ -161,13 +163,13 @@ fn open_loop_jitter_clearly_violates_the_low_frequency_requirement() {
     let b = Bench::virgo_lab();
     let req = Theory::derive(&b).lf_requirement;
     let j = &b.plant.as_ref().unwrap().jitter;
-    for (spec, limit, what) in [
-        (&j.x, req.shift_m, "x"),
-        (&j.y, req.shift_m, "y"),
-        (&j.theta_y, req.tilt_rad, "theta_y"),
-        (&j.theta_x, req.tilt_rad, "theta_x"),
+    let rms_all = jitter_rms(j, 200.0, 11);
+    for (spec, limit, what, rms) in [
+        (&j.x, req.shift_m, "x", rms_all[0]),
+        (&j.y, req.shift_m, "y", rms_all[1]),
+        (&j.theta_y, req.tilt_rad, "theta_y", rms_all[2]),
+        (&j.theta_x, req.tilt_rad, "theta_x", rms_all[3]),
     ] {
-        let rms = jitter_rms(spec, 200.0, 11);
         assert!(
             rms > 2.0 * limit,
             "{what}: open-loop RMS {rms} vs requirement {limit}"

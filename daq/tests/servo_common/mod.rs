@@ -117,7 +117,7 @@ impl Loop {
         let bench = Bench::virgo_lab();
         let mut plant = Plant::new(&bench, seed).unwrap();
         let servo = Servo::new(servo_config(&bench), &CorrectorSet::default_set()).unwrap();
-        let sample = plant.step(servo.test_points().output_v);
+        let sample = *plant.step(servo.test_points().output_v);
         Loop {
             plant,
             servo,
@@ -132,7 +132,7 @@ impl Loop {
             ff_v: self.sample.ff_v,
         };
         let cmd = self.servo.step(self.sample.index, &input, excitation);
-        self.sample = self.plant.step(cmd);
+        self.sample = *self.plant.step(cmd);
         &self.sample
     }
 

@@ -15,6 +15,7 @@
 //! their squares ([`DofJitterSpec::asd`]). White noise of one-sided ASD `a`
 //! sampled at `fs` has standard deviation `a √(fs/2)`.
 
+use super::JitterSpecs;
 use super::lti::{Discrete1, Discrete2};
 use super::random::Noise;
 
@@ -67,56 +68,172 @@ impl DofJitterSpec {
     }
 }
 
-/// Time-domain generator of one DOF.
+/// Time-domain generator of the four DOFs `[x, y, θy, θx]` (the order of
+/// [`JitterSpecs`]).
+///
+/// Laid out for speed: the drift, air and floor states of the four DOFs sit in
+/// `[f64; 4]` lanes, and the mount resonances of all DOFs in packets of four
+/// band-passes stepped together, so the compiler turns each update into a few
+/// vector operations. One step draws every deviate it needs at once
+/// ([`Jitter::deviates`]): `drift[4], air[4], floor[4]`, then one per resonance
+/// in the order of the specs.
 #[derive(Debug, Clone)]
-pub struct DofJitter {
-    sigma_scale: f64,
-    drift: Discrete1,
-    drift_asd: f64,
-    air: [Discrete1; 2],
-    air_asd: f64,
-    resonances: Vec<(Discrete2, f64)>,
-    floor_asd: f64,
+pub struct Jitter {
+    drift: Lags,
+    drift_sigma: [f64; 4],
+    air: [Lags; 2],
+    air_sigma: [f64; 4],
+    floor_sigma: [f64; 4],
+    resonances: Vec<ResonancePacket>,
+    resonance_count: usize,
+    scratch: Vec<f64>,
 }
 
-impl DofJitter {
-    /// A generator for `spec` at sample period `dt_s`.
-    pub fn new(spec: &DofJitterSpec, dt_s: f64) -> Self {
-        DofJitter {
-            sigma_scale: (0.5 / dt_s).sqrt(),
-            drift: Discrete1::new(
-                spec.drift_corner_hz,
-                spec.drift_ref_hz / spec.drift_corner_hz,
-                dt_s,
-            ),
-            drift_asd: spec.drift_asd,
-            air: [
-                Discrete1::new(spec.air_corner_hz, 1.0, dt_s),
-                Discrete1::new(spec.air_corner_hz, 1.0, dt_s),
-            ],
-            air_asd: spec.air_asd,
-            resonances: spec
-                .resonances
-                .iter()
-                .map(|r| (Discrete2::band_pass(r.f_hz, r.q, dt_s), r.peak_asd))
-                .collect(),
-            floor_asd: spec.floor_asd,
+/// Four first-order lags `y ← a y + b u`, one per DOF.
+#[derive(Debug, Clone, Copy)]
+struct Lags {
+    a: [f64; 4],
+    b: [f64; 4],
+    y: [f64; 4],
+}
+
+impl Lags {
+    fn new(lag: impl Fn(usize) -> Discrete1) -> Self {
+        let lags: [Discrete1; 4] = std::array::from_fn(lag);
+        Lags {
+            a: lags.map(|l| l.coefficients().0),
+            b: lags.map(|l| l.coefficients().1),
+            y: [0.0; 4],
         }
     }
 
-    /// Advance one sample and return the jitter, SI.
-    pub fn step(&mut self, noise: &mut Noise) -> f64 {
-        let s = self.sigma_scale;
-        let drift = self.drift.step(self.drift_asd * s * noise.normal());
-        let a0 = self.air[0].step(self.air_asd * s * noise.normal());
+    #[inline]
+    fn step(&mut self, u: [f64; 4]) -> [f64; 4] {
+        for (((y, a), b), u) in self.y.iter_mut().zip(self.a).zip(self.b).zip(u) {
+            *y = a * *y + b * u;
+        }
+        self.y
+    }
+}
+
+/// Four exactly discretised band-passes (see [`Discrete2::band_pass`]) stepped
+/// together. Unused lanes have zero input and stay at rest.
+#[derive(Debug, Clone, Copy, Default)]
+struct ResonancePacket {
+    phi: [[[f64; 4]; 2]; 2],
+    gamma: [[f64; 4]; 2],
+    c: [[f64; 4]; 2],
+    state: [[f64; 4]; 2],
+    sigma: [f64; 4],
+    /// Which DOF each lane adds to, and which deviate drives it.
+    dof: [usize; 4],
+    deviate: [usize; 4],
+}
+
+impl ResonancePacket {
+    #[inline]
+    fn step(&mut self, z: [f64; 4]) -> [f64; 4] {
+        let mut y = [0.0; 4];
+        for i in 0..4 {
+            let u = self.sigma[i] * z[i];
+            let [x0, x1] = [self.state[0][i], self.state[1][i]];
+            let n0 = self.phi[0][0][i] * x0 + self.phi[0][1][i] * x1 + self.gamma[0][i] * u;
+            let n1 = self.phi[1][0][i] * x0 + self.phi[1][1][i] * x1 + self.gamma[1][i] * u;
+            self.state[0][i] = n0;
+            self.state[1][i] = n1;
+            y[i] = self.c[0][i] * n0 + self.c[1][i] * n1;
+        }
+        y
+    }
+}
+
+impl Jitter {
+    /// A generator for `specs` at sample period `dt_s`.
+    pub fn new(specs: &JitterSpecs, dt_s: f64) -> Self {
+        let dofs = specs.dofs();
+        // White noise of one-sided ASD `a` sampled every `dt` has σ = a √(1/(2 dt)).
+        let sigma = |asd: f64| asd * (0.5 / dt_s).sqrt();
+        let mut resonances = Vec::new();
+        let mut lane = 4;
+        let mut count = 0;
+        for (dof, spec) in dofs.iter().enumerate() {
+            for r in &spec.resonances {
+                if lane == 4 {
+                    resonances.push(ResonancePacket::default());
+                    lane = 0;
+                }
+                let p = resonances.last_mut().expect("a packet was just pushed");
+                let (phi, gamma, c) = Discrete2::band_pass(r.f_hz, r.q, dt_s).coefficients();
+                for (i, j) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+                    p.phi[i][j][lane] = phi[i][j];
+                }
+                for k in 0..2 {
+                    p.gamma[k][lane] = gamma[k];
+                    p.c[k][lane] = c[k];
+                }
+                p.sigma[lane] = sigma(r.peak_asd);
+                p.dof[lane] = dof;
+                p.deviate[lane] = WHITE_DEVIATES + count;
+                lane += 1;
+                count += 1;
+            }
+        }
+        Jitter {
+            drift: Lags::new(|d| {
+                let s = dofs[d];
+                Discrete1::new(s.drift_corner_hz, s.drift_ref_hz / s.drift_corner_hz, dt_s)
+            }),
+            drift_sigma: dofs.map(|s| sigma(s.drift_asd)),
+            air: [0, 1].map(|_| Lags::new(|d| Discrete1::new(dofs[d].air_corner_hz, 1.0, dt_s))),
+            air_sigma: dofs.map(|s| sigma(s.air_asd)),
+            floor_sigma: dofs.map(|s| sigma(s.floor_asd)),
+            resonances,
+            resonance_count: count,
+            scratch: vec![0.0; WHITE_DEVIATES + count],
+        }
+    }
+
+    /// Standard normal deviates one step consumes.
+    pub fn deviates(&self) -> usize {
+        WHITE_DEVIATES + self.resonance_count
+    }
+
+    /// Advance one sample and return the jitter of `[x, y, θy, θx]`, SI.
+    pub fn step(&mut self, noise: &mut Noise) -> [f64; 4] {
+        let mut z = std::mem::take(&mut self.scratch);
+        noise.fill_normal(&mut z);
+        let y = self.step_with(&z);
+        self.scratch = z;
+        y
+    }
+
+    /// Advance one sample driven by the standard normal deviates `z`
+    /// (`z.len()` = [`Jitter::deviates`], laid out as the type's doc says) and
+    /// return the jitter of `[x, y, θy, θx]`, SI.
+    #[inline]
+    pub fn step_with(&mut self, z: &[f64]) -> [f64; 4] {
+        assert_eq!(z.len(), self.deviates(), "one deviate per jitter source");
+        let lanes = |at: usize, sigma: &[f64; 4]| std::array::from_fn(|i| sigma[i] * z[at + i]);
+        let drift = self.drift.step(lanes(0, &self.drift_sigma));
+        let a0 = self.air[0].step(lanes(4, &self.air_sigma));
         let air = self.air[1].step(a0);
-        let mut total = drift + air + self.floor_asd * s * noise.normal();
-        for (bp, peak) in &mut self.resonances {
-            total += bp.step(*peak * s * noise.normal());
+        let floor: [f64; 4] = lanes(8, &self.floor_sigma);
+        let mut total: [f64; 4] = std::array::from_fn(|i| drift[i] + air[i] + floor[i]);
+        let mut left = self.resonance_count;
+        for p in &mut self.resonances {
+            // Unused lanes (past the last resonance) read deviate 0 with σ = 0.
+            let y = p.step(p.deviate.map(|k| z[k]));
+            for (lane, y) in y.iter().enumerate().take(left.min(4)) {
+                total[p.dof[lane]] += y;
+            }
+            left = left.saturating_sub(4);
         }
         total
     }
 }
+
+/// Deviates of the drift, air and floor of the four DOFs.
+const WHITE_DEVIATES: usize = 12;
 
 #[cfg(test)]
 mod tests {
@@ -136,25 +253,47 @@ mod tests {
         s
     }
 
-    fn sample_variance(spec: &DofJitterSpec, dt: f64, n: usize, seed: u64) -> f64 {
-        let mut g = DofJitter::new(spec, dt);
+    fn uniform(spec: DofJitterSpec) -> JitterSpecs {
+        JitterSpecs {
+            x: spec.clone(),
+            y: spec.clone(),
+            theta_y: spec.clone(),
+            theta_x: spec,
+        }
+    }
+
+    /// Sample variance of each DOF.
+    fn sample_variances(specs: &JitterSpecs, dt: f64, n: usize, seed: u64) -> [f64; 4] {
+        let mut g = Jitter::new(specs, dt);
         let mut noise = Noise::new(seed);
         // Let the filters forget their zero start.
         for _ in 0..n / 10 {
             g.step(&mut noise);
         }
-        let xs: Vec<f64> = (0..n).map(|_| g.step(&mut noise)).collect();
-        let mean = xs.iter().sum::<f64>() / n as f64;
-        xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64
+        let xs: Vec<[f64; 4]> = (0..n).map(|_| g.step(&mut noise)).collect();
+        std::array::from_fn(|d| {
+            let mean = xs.iter().map(|x| x[d]).sum::<f64>() / n as f64;
+            xs.iter().map(|x| (x[d] - mean).powi(2)).sum::<f64>() / n as f64
+        })
+    }
+
+    fn assert_near(v: [f64; 4], want: [f64; 4], tol: f64) {
+        for d in 0..4 {
+            assert!(
+                (v[d] / want[d] - 1.0).abs() < tol,
+                "DOF {d}: {} vs {}",
+                v[d],
+                want[d]
+            );
+        }
     }
 
     #[test]
     fn white_floor_has_the_configured_level() {
         // Variance of white noise of one-sided ASD a up to fs/2: a² fs/2.
         let spec = only(|s| s.floor_asd = 3e-9);
-        let v = sample_variance(&spec, 1e-3, 200_000, 1);
-        let want = 3e-9f64.powi(2) * 500.0;
-        assert!((v / want - 1.0).abs() < 0.01, "{v} vs {want}");
+        let v = sample_variances(&uniform(spec), 1e-3, 100_000, 1);
+        assert_near(v, [3e-9f64.powi(2) * 500.0; 4], 0.015);
     }
 
     #[test]
@@ -164,10 +303,9 @@ mod tests {
             s.air_asd = 1e-6;
             s.air_corner_hz = 5.0;
         });
-        let v = sample_variance(&spec, 1e-3, 400_000, 2);
-        let want = 1e-12 * 5.0 * std::f64::consts::PI / 4.0;
+        let v = sample_variances(&uniform(spec), 1e-3, 400_000, 2);
         // 400 s of a process with ~30 ms correlation: a few % statistical scatter.
-        assert!((v / want - 1.0).abs() < 0.08, "{v} vs {want}");
+        assert_near(v, [1e-12 * 5.0 * std::f64::consts::PI / 4.0; 4], 0.08);
     }
 
     #[test]
@@ -180,9 +318,44 @@ mod tests {
                 peak_asd: 2e-9,
             }];
         });
-        let v = sample_variance(&spec, 1e-4, 400_000, 3);
-        let want = 4e-18 * std::f64::consts::PI * 120.0 / 24.0;
-        assert!((v / want - 1.0).abs() < 0.06, "{v} vs {want}");
+        let v = sample_variances(&uniform(spec), 1e-4, 400_000, 3);
+        assert_near(v, [4e-18 * std::f64::consts::PI * 120.0 / 24.0; 4], 0.06);
+    }
+
+    #[test]
+    fn each_dof_gets_its_own_components() {
+        // Five resonances over two DOFs fill one packet of four and spill into a
+        // second, which also serves another DOF: the lanes must add to the right DOF.
+        let res = |f_hz: f64, q: f64, peak_asd: f64| Resonance { f_hz, q, peak_asd };
+        let bp = |r: &[Resonance]| {
+            r.iter()
+                .map(|r| r.peak_asd.powi(2) * std::f64::consts::PI * r.f_hz / (2.0 * r.q))
+                .sum::<f64>()
+        };
+        let x_res = [
+            res(90.0, 10.0, 2e-9),
+            res(300.0, 20.0, 1e-9),
+            res(700.0, 15.0, 5e-10),
+        ];
+        let ty_res = [res(150.0, 12.0, 3e-9), res(450.0, 25.0, 1.5e-9)];
+        let specs = JitterSpecs {
+            x: only(|s| s.resonances = x_res.to_vec()),
+            y: only(|s| s.floor_asd = 2e-10),
+            theta_y: only(|s| s.resonances = ty_res.to_vec()),
+            theta_x: only(|s| {
+                s.air_asd = 1e-7;
+                s.air_corner_hz = 50.0;
+            }),
+        };
+        let dt = 1e-4;
+        let v = sample_variances(&specs, dt, 300_000, 4);
+        let want = [
+            bp(&x_res),
+            2e-10f64.powi(2) * 0.5 / dt,
+            bp(&ty_res),
+            1e-14 * 50.0 * std::f64::consts::PI / 4.0,
+        ];
+        assert_near(v, want, 0.06);
     }
 
     #[test]

@@ -112,6 +112,11 @@ impl Discrete2 {
         )
     }
 
+    /// The discretisation `(Φ, Γ, C)`: `x ← Φ x + Γ u`, `y = C x`.
+    pub fn coefficients(&self) -> (M2, [f64; 2], [f64; 2]) {
+        (self.phi, self.gamma, self.c)
+    }
+
     /// Set the state so that the output rests at `y` under a constant input `y`
     /// (only meaningful for unit-DC-gain systems such as [`Discrete2::resonance`]).
     pub fn settle_at(&mut self, y: f64) {
@@ -119,11 +124,13 @@ impl Discrete2 {
     }
 
     /// Present output.
+    #[inline]
     pub fn output(&self) -> f64 {
         self.c[0] * self.state[0] + self.c[1] * self.state[1]
     }
 
     /// Hold `u` for one period; return the output at the end of it.
+    #[inline]
     pub fn step(&mut self, u: f64) -> f64 {
         let [x0, x1] = self.state;
         self.state = [
@@ -153,13 +160,20 @@ impl Discrete1 {
         }
     }
 
+    /// The discretisation `(a, b)`: `y ← a y + b u`.
+    pub fn coefficients(&self) -> (f64, f64) {
+        (self.a, self.b)
+    }
+
     /// Hold `u` for one period; return the output at the end of it.
+    #[inline]
     pub fn step(&mut self, u: f64) -> f64 {
         self.y = self.a * self.y + self.b * u;
         self.y
     }
 
     /// Present output.
+    #[inline]
     pub fn output(&self) -> f64 {
         self.y
     }

@@ -36,11 +36,11 @@ use crate::optics::abcd::{PerPlane, Plane, RayMatrix};
 use crate::optics::beam::{BeamParameter, trace};
 use crate::optics::qpd::{Qpd, Spot};
 
-use jitter::{DofJitter, DofJitterSpec};
+use jitter::{DofJitterSpec, Jitter};
 use piezo::{PiezoAxis, PiezoAxisSpec};
 use psd::PsdSpec;
 use random::Noise;
-use readout::{Adc, FrontEnd};
+use readout::{Adc, Channels, FrontEnd};
 use stage::{Stage, StageSpec};
 
 /// Geometry of the two steering mirrors.
@@ -118,6 +118,11 @@ pub struct JitterSpecs {
 }
 
 impl JitterSpecs {
+    /// The four DOFs in the plant's order `[x, y, θy, θx]`.
+    pub fn dofs(&self) -> [&DofJitterSpec; 4] {
+        [&self.x, &self.y, &self.theta_y, &self.theta_x]
+    }
+
     /// Switch every jitter component of every DOF off: a quiet beam, for
     /// diagnostics and for tests that read a response to a known input.
     pub fn silence(&mut self) {
@@ -254,8 +259,13 @@ pub struct Plant {
     nf: PathOptics,
     ff: PathOptics,
     dt_s: f64,
+    qpd_channels: Channels,
+    psd_channels: Channels,
     noise: Noise,
-    jitter: [DofJitter; 4],
+    /// The standard normal deviates of one sample, drawn together: jitter of the
+    /// four DOFs in order, then the NF, FF and PSD channels.
+    deviates: Vec<f64>,
+    jitter: Jitter,
     piezos: [PiezoAxis; 4],
     stage: Stage,
     faults: PlantFaults,
@@ -271,19 +281,18 @@ impl Plant {
             .clone()
             .ok_or_else(|| NoPlant(bench.name.clone()))?;
         let dt_s = 1.0 / config.rate_hz;
-        let j = &config.jitter;
+        let jitter = Jitter::new(&config.jitter, dt_s);
+        let deviates = jitter.deviates() + READOUT_DEVIATES;
         Ok(Plant {
             qpd: bench.qpd,
             nf: PathOptics::new(bench, &bench.nf),
             ff: PathOptics::new(bench, &bench.ff),
             dt_s,
+            qpd_channels: config.qpd_front_end.channels(config.rate_hz),
+            psd_channels: config.psd_front_end.channels(config.rate_hz),
             noise: Noise::new(seed),
-            jitter: [
-                DofJitter::new(&j.x, dt_s),
-                DofJitter::new(&j.y, dt_s),
-                DofJitter::new(&j.theta_y, dt_s),
-                DofJitter::new(&j.theta_x, dt_s),
-            ],
+            deviates: vec![0.0; deviates],
+            jitter,
             piezos: [
                 PiezoAxis::new(config.pzt1.x, dt_s),
                 PiezoAxis::new(config.pzt1.y, dt_s),
@@ -338,16 +347,18 @@ impl Plant {
         self.faults = faults;
     }
 
-    /// Hold `volts` over the next period and return the sensors at its end.
-    pub fn step(&mut self, volts: PiezoVolts) -> PlantSample {
+    /// Hold `volts` over the next period and return the sensors at its end (also
+    /// kept as [`Plant::last`]).
+    pub fn step(&mut self, volts: PiezoVolts) -> &PlantSample {
         let mut tilt = [0.0; 4];
         for (t, (p, v)) in tilt.iter_mut().zip(self.piezos.iter_mut().zip(volts)) {
             *t = p.step(v);
         }
-        let mut jit = [0.0; 4];
-        for (j, g) in jit.iter_mut().zip(self.jitter.iter_mut()) {
-            *j = g.step(&mut self.noise);
-        }
+        self.noise.fill_normal(&mut self.deviates);
+        let (jitter_z, readout_z) = self
+            .deviates
+            .split_at(self.deviates.len() - READOUT_DEVIATES);
+        let jit = self.jitter.step_with(jitter_z);
         self.stage.advance(self.dt_s);
 
         let jitter = BeamState {
@@ -367,34 +378,32 @@ impl Plant {
             theta_x_rad: jitter.theta_x_rad + atx + off.theta_x_rad,
         };
 
-        let rate = self.config.rate_hz;
+        let readout_z: &[f64; READOUT_DEVIATES] = readout_z
+            .try_into()
+            .expect("the deviate buffer ends with the readout's");
         let pf = self.faults.qpd_power_factor;
-        let fe = self.config.qpd_front_end;
-        let nf_v = fe.volts(
+        let nf_v = self.qpd_channels.volts(
             self.qpd.signals(self.nf.spot(&beam)).segments,
             pf,
-            rate,
-            &mut self.noise,
+            first_four(readout_z, 0),
         );
-        let ff_v = fe.volts(
+        let ff_v = self.qpd_channels.volts(
             self.qpd.signals(self.ff.spot(&beam)).segments,
             pf,
-            rate,
-            &mut self.noise,
+            first_four(readout_z, 4),
         );
         let (u, v) =
             self.config
                 .psd
                 .spot_m(beam.theta_y_rad, beam.theta_x_rad, self.stage.position_m());
-        let psd_v = self.config.psd_front_end.volts(
+        let psd_v = self.psd_channels.volts(
             self.config.psd.fractions(u, v),
             1.0,
-            rate,
-            &mut self.noise,
+            first_four(readout_z, 8),
         );
 
         self.index += 1;
-        let sample = PlantSample {
+        self.last.insert(PlantSample {
             index: self.index,
             beam,
             jitter,
@@ -402,8 +411,15 @@ impl Plant {
             nf_v,
             ff_v,
             psd_v,
-        };
-        self.last = Some(sample);
-        sample
+        })
     }
+}
+
+/// Deviates of the readout per sample: four NF, four FF and four PSD channels.
+const READOUT_DEVIATES: usize = 12;
+
+/// The four deviates of one readout starting at `at`.
+#[inline]
+fn first_four(z: &[f64; READOUT_DEVIATES], at: usize) -> &[f64; 4] {
+    z[at..at + 4].try_into().expect("four deviates per readout")
 }

@@ -97,6 +97,7 @@ impl PiezoAxis {
 
     /// Hold `command_v` for one period; return the tilt at its end, rad.
     /// Non-finite commands are treated as "hold the last applied voltage".
+    #[inline]
     pub fn step(&mut self, command_v: f64) -> f64 {
         let s = &self.spec;
         let v = if command_v.is_finite() {

@@ -23,4 +23,12 @@ impl Noise {
     pub fn normal(&mut self) -> f64 {
         StandardNormal.sample(&mut self.rng)
     }
+
+    /// Fill `out` with standard normal deviates (the same sequence as as many
+    /// calls of [`Noise::normal`]).
+    pub fn fill_normal(&mut self, out: &mut [f64]) {
+        for o in out {
+            *o = self.normal();
+        }
+    }
 }

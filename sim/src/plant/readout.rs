@@ -21,6 +21,19 @@ pub struct FrontEnd {
 }
 
 impl FrontEnd {
+    /// The per-sample constants of this front end at sample rate `rate_hz`
+    /// (noise bandwidth `fs/2`).
+    pub fn channels(&self, rate_hz: f64) -> Channels {
+        let bandwidth = 0.5 * rate_hz;
+        let r = self.transimpedance_v_per_a;
+        Channels {
+            volts_per_fraction: self.power_w * self.responsivity_a_per_w * r,
+            // σ² = 2 q I B R² = (2 q B R) · (I R): the shot variance per signal volt.
+            shot_var_v2_per_v: 2.0 * ELEMENTARY_CHARGE_C * bandwidth * r,
+            electronic_var_v2: self.electronic_noise_v_per_rthz.powi(2) * bandwidth,
+        }
+    }
+
     /// Channel voltages for detector power fractions `fractions` (of `power_w`,
     /// scaled by `power_factor` for a blocked or clipped beam), with shot noise
     /// (`√(2 q I)` A/√Hz) and electronic noise over the bandwidth `fs/2`.
@@ -31,21 +44,40 @@ impl FrontEnd {
         rate_hz: f64,
         noise: &mut Noise,
     ) -> [f64; N] {
-        let bandwidth = 0.5 * rate_hz;
+        let mut z = [0.0; N];
+        noise.fill_normal(&mut z);
+        self.channels(rate_hz).volts(fractions, power_factor, &z)
+    }
+}
+
+/// A front end reduced to the constants one sample needs ([`FrontEnd::channels`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Channels {
+    /// Signal volts per fraction of the detector power reaching a channel.
+    pub volts_per_fraction: f64,
+    /// Shot-noise variance per volt of signal, V²/V.
+    pub shot_var_v2_per_v: f64,
+    /// Electronic-noise variance over the bandwidth, V².
+    pub electronic_var_v2: f64,
+}
+
+impl Channels {
+    /// Channel voltages for power fractions `fractions` scaled by `power_factor`,
+    /// with one standard normal deviate per channel in `z`. Shot and electronic
+    /// noise are independent Gaussians: one deviate carries their summed variance.
+    #[inline]
+    pub fn volts<const N: usize>(
+        &self,
+        fractions: [f64; N],
+        power_factor: f64,
+        z: &[f64; N],
+    ) -> [f64; N] {
+        let g = self.volts_per_fraction * power_factor;
         let mut out = [0.0; N];
-        for (o, f) in out.iter_mut().zip(fractions) {
-            let current = self.power_w * power_factor * f.max(0.0) * self.responsivity_a_per_w;
-            // Shot and electronic noise are independent Gaussians: one deviate with
-            // the summed variance.
-            let shot_v = 2.0
-                * ELEMENTARY_CHARGE_C
-                * current
-                * bandwidth
-                * self.transimpedance_v_per_a
-                * self.transimpedance_v_per_a;
-            let electronic_v = self.electronic_noise_v_per_rthz.powi(2) * bandwidth;
-            *o = current * self.transimpedance_v_per_a
-                + (shot_v + electronic_v).sqrt() * noise.normal();
+        for ((o, f), z) in out.iter_mut().zip(fractions).zip(z) {
+            let signal_v = g * f.max(0.0);
+            let var = self.shot_var_v2_per_v * signal_v + self.electronic_var_v2;
+            *o = signal_v + var.sqrt() * z;
         }
         out
     }

@@ -94,6 +94,7 @@ impl Stage {
     }
 
     /// Advance time by `dt_s`.
+    #[inline]
     pub fn advance(&mut self, dt_s: f64) {
         let step = self.spec.speed_pulses_per_s * dt_s;
         let d = self.target as f64 - self.position;

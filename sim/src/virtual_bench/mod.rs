@@ -235,7 +235,7 @@ impl VirtualBench {
             PiezoDriver::Dac => dac_v,
             PiezoDriver::Gcs => [g1[0], g1[1], g2[0], g2[1]],
         };
-        let sample: PlantSample = self.plant.step(volts);
+        let sample: PlantSample = *self.plant.step(volts);
         let t = sample.mirror_tilt_rad;
         let applied = [0, 1, 2, 3].map(|i| self.plant.piezos()[i].applied_v());
         self.dac.after_sample(t, applied);

@@ -103,7 +103,7 @@ impl Boards {
         let volts = self.dac.before_sample();
         self.dac_out.push(volts);
         self.dac_state.push(self.dac.state());
-        let s = self.plant.step(volts);
+        let s = *self.plant.step(volts);
         let applied = std::array::from_fn(|n| self.plant.piezos()[n].applied_v());
         self.dac.after_sample(s.mirror_tilt_rad, applied);
         let mut out = self.nf.after_sample(s.index, s.nf_v);

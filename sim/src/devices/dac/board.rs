@@ -920,7 +920,7 @@ mod tests {
                 .unwrap();
         let step = |dac: &mut VirtualDacBoard, plant: &mut Plant| {
             let v = dac.before_sample();
-            let s = plant.step(v);
+            let s = *plant.step(v);
             let applied = std::array::from_fn(|n| plant.piezos()[n].applied_v());
             dac.after_sample(s.mirror_tilt_rad, applied);
             s
