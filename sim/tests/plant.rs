@@ -97,7 +97,7 @@ fn mean_h(
     f: impl Fn(&bpc_sim::plant::PlantSample) -> [f64; 4],
 ) -> f64 {
     (0..n)
-        .map(|_| normalised_h(f(&plant.step([50.0; 4]))))
+        .map(|_| normalised_h(f(plant.step([50.0; 4]))))
         .sum::<f64>()
         / n as f64
 }
