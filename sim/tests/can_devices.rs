@@ -418,7 +418,7 @@ async fn dac_setpoints_move_the_plant_piezos_and_read_back() {
     let tilt_now = {
         let b = rig.boards();
         for n in 0..4 {
-            let v = b.plant.piezos()[n].applied_v();
+            let v = b.plant.piezos().applied_v(n);
             assert!((v - volts[n]).abs() < 20e-6, "axis {n}: {v} V applied");
         }
         b.plant.last().unwrap().mirror_tilt_rad
@@ -529,7 +529,7 @@ async fn dac_limits_are_reported_and_enforced() {
         .await
         .unwrap();
     pass_virtual_time(ms(2)).await;
-    assert_eq!(rig.boards().plant.piezos()[0].applied_v(), 120.0);
+    assert_eq!(rig.boards().plant.piezos().applied_v(0), 120.0);
     let st = dac.status().await.unwrap();
     assert_eq!(st.flags & (dac_flags::CLAMPED0 * 0xF), dac_flags::CLAMPED0);
     let e = dac.take_emergencies();
@@ -558,7 +558,7 @@ async fn dac_limits_are_reported_and_enforced() {
     let t = b.plant.last().unwrap().mirror_tilt_rad[1];
     let (_, max1) = b.plant.config().pzt1.y.range_rad();
     assert!(
-        t <= max1 + 1e-7 && (b.plant.piezos()[1].applied_v() - 120.0).abs() < 5.0,
+        t <= max1 + 1e-7 && (b.plant.piezos().applied_v(1) - 120.0).abs() < 5.0,
         "{t}"
     );
     assert!(

@@ -57,7 +57,7 @@ impl Rig {
     /// One plant sample, in the device contract's order.
     fn sample(&mut self) {
         let v = self.gcs.before_sample();
-        let mut volts: [f64; 4] = std::array::from_fn(|i| self.plant.piezos()[i].spec().v_zero);
+        let mut volts: [f64; 4] = std::array::from_fn(|i| self.plant.piezos().spec(i).v_zero);
         volts[2 * MIRROR] = v[0];
         volts[2 * MIRROR + 1] = v[1];
         let s = self.plant.step(volts);
@@ -228,7 +228,7 @@ async fn gcs_closed_loop_reaches_the_target_and_reports_on_target() {
         "{x} {y}"
     );
     // The true mirror tilt agrees with what the controller reports.
-    let truth = rig.lock().unwrap().plant.piezos()[2 * MIRROR].tilt_rad();
+    let truth = rig.lock().unwrap().plant.piezos().tilt_rad(2 * MIRROR);
     assert!((truth - 400e-6).abs() < 1e-7, "{truth}");
     let v = d.voltage(Axis::X).await.unwrap();
     assert!(v > 75.0 && v < 85.0, "{v}");

@@ -37,7 +37,7 @@ use crate::optics::beam::{BeamParameter, trace};
 use crate::optics::qpd::{Qpd, Spot};
 
 use jitter::{DofJitterSpec, Jitter};
-use piezo::{PiezoAxis, PiezoAxisSpec};
+use piezo::{PiezoAxisSpec, Piezos};
 use psd::PsdSpec;
 use random::Noise;
 use readout::{Adc, Channels, FrontEnd};
@@ -266,7 +266,7 @@ pub struct Plant {
     /// four DOFs in order, then the NF, FF and PSD channels.
     deviates: Vec<f64>,
     jitter: Jitter,
-    piezos: [PiezoAxis; 4],
+    piezos: Piezos,
     stage: Stage,
     faults: PlantFaults,
     index: u64,
@@ -293,12 +293,10 @@ impl Plant {
             noise: Noise::new(seed),
             deviates: vec![0.0; deviates],
             jitter,
-            piezos: [
-                PiezoAxis::new(config.pzt1.x, dt_s),
-                PiezoAxis::new(config.pzt1.y, dt_s),
-                PiezoAxis::new(config.pzt2.x, dt_s),
-                PiezoAxis::new(config.pzt2.y, dt_s),
-            ],
+            piezos: Piezos::new(
+                [config.pzt1.x, config.pzt1.y, config.pzt2.x, config.pzt2.y],
+                dt_s,
+            ),
             stage: Stage::new(config.stage),
             faults: PlantFaults::default(),
             index: 0,
@@ -328,7 +326,7 @@ impl Plant {
     }
 
     /// The piezo axes `[pzt1.x, pzt1.y, pzt2.x, pzt2.y]`.
-    pub fn piezos(&self) -> &[PiezoAxis; 4] {
+    pub fn piezos(&self) -> &Piezos {
         &self.piezos
     }
 
@@ -350,10 +348,7 @@ impl Plant {
     /// Hold `volts` over the next period and return the sensors at its end (also
     /// kept as [`Plant::last`]).
     pub fn step(&mut self, volts: PiezoVolts) -> &PlantSample {
-        let mut tilt = [0.0; 4];
-        for (t, (p, v)) in tilt.iter_mut().zip(self.piezos.iter_mut().zip(volts)) {
-            *t = p.step(v);
-        }
+        let tilt = self.piezos.step(volts);
         self.noise.fill_normal(&mut self.deviates);
         let (jitter_z, readout_z) = self
             .deviates

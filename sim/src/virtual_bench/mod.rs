@@ -237,7 +237,7 @@ impl VirtualBench {
         };
         let sample: PlantSample = *self.plant.step(volts);
         let t = sample.mirror_tilt_rad;
-        let applied = [0, 1, 2, 3].map(|i| self.plant.piezos()[i].applied_v());
+        let applied = self.plant.piezos().applied_volts();
         self.dac.after_sample(t, applied);
         self.gcs[0].after_sample([t[0], t[1]]);
         self.gcs[1].after_sample([t[2], t[3]]);

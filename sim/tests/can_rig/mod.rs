@@ -104,7 +104,7 @@ impl Boards {
         self.dac_out.push(volts);
         self.dac_state.push(self.dac.state());
         let s = *self.plant.step(volts);
-        let applied = std::array::from_fn(|n| self.plant.piezos()[n].applied_v());
+        let applied = self.plant.piezos().applied_volts();
         self.dac.after_sample(s.mirror_tilt_rad, applied);
         let mut out = self.nf.after_sample(s.index, s.nf_v);
         out.extend(self.ff.after_sample(s.index, s.ff_v));

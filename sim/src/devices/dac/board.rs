@@ -921,7 +921,7 @@ mod tests {
         let step = |dac: &mut VirtualDacBoard, plant: &mut Plant| {
             let v = dac.before_sample();
             let s = *plant.step(v);
-            let applied = std::array::from_fn(|n| plant.piezos()[n].applied_v());
+            let applied = plant.piezos().applied_volts();
             dac.after_sample(s.mirror_tilt_rad, applied);
             s
         };

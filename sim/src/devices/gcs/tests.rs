@@ -21,7 +21,7 @@ pub(super) fn rig(m: usize, seed: u64) -> (GcsController, Plant) {
 /// One plant sample in the contract's order; returns the true tilts of the mirror.
 pub(super) fn sample(ctrl: &mut GcsController, plant: &mut Plant, m: usize) -> [f64; 2] {
     let v = ctrl.before_sample();
-    let mut volts: [f64; 4] = std::array::from_fn(|i| plant.piezos()[i].spec().v_zero);
+    let mut volts: [f64; 4] = std::array::from_fn(|i| plant.piezos().spec(i).v_zero);
     volts[2 * m] = v[0];
     volts[2 * m + 1] = v[1];
     let s = plant.step(volts);
