@@ -72,20 +72,23 @@ impl DofJitterSpec {
 /// [`JitterSpecs`]).
 ///
 /// Laid out for speed: the drift, air and floor states of the four DOFs sit in
-/// `[f64; 4]` lanes, and the mount resonances of all DOFs in packets of four
-/// band-passes stepped together, so the compiler turns each update into a few
-/// vector operations. One step draws every deviate it needs at once
-/// ([`Jitter::deviates`]): `drift[4], air[4], floor[4]`, then one per resonance
-/// in the order of the specs.
+/// `[f64; 4]` lanes, and the mount resonances of all DOFs, DOF after DOF, in
+/// packets of four band-passes stepped together, so the compiler turns each
+/// update into a few vector operations. Each filter takes its deviate unscaled:
+/// the noise level σ is folded into its input coefficient. One step takes every
+/// deviate it needs at once ([`Jitter::step_with`]): `drift[4], air[4], floor[4]`,
+/// then one per resonance in the order of the specs ([`Jitter::deviates`] in
+/// all), then zeros up to a whole packet ([`Jitter::padded_deviates`]).
 #[derive(Debug, Clone)]
 pub struct Jitter {
     drift: Lags,
-    drift_sigma: [f64; 4],
     air: [Lags; 2],
-    air_sigma: [f64; 4],
     floor_sigma: [f64; 4],
     resonances: Vec<ResonancePacket>,
     resonance_count: usize,
+    /// Lanes `[start, end)` of each DOF's resonances in the packets.
+    dof_lanes: [(usize, usize); 4],
+    outputs: Vec<f64>,
     scratch: Vec<f64>,
 }
 
@@ -98,17 +101,18 @@ struct Lags {
 }
 
 impl Lags {
-    fn new(lag: impl Fn(usize) -> Discrete1) -> Self {
+    /// Lags with their input scaled by `input_scale` per DOF.
+    fn new(lag: impl Fn(usize) -> Discrete1, input_scale: [f64; 4]) -> Self {
         let lags: [Discrete1; 4] = std::array::from_fn(lag);
         Lags {
             a: lags.map(|l| l.coefficients().0),
-            b: lags.map(|l| l.coefficients().1),
+            b: std::array::from_fn(|d| lags[d].coefficients().1 * input_scale[d]),
             y: [0.0; 4],
         }
     }
 
     #[inline]
-    fn step(&mut self, u: [f64; 4]) -> [f64; 4] {
+    fn step(&mut self, u: &[f64; 4]) -> [f64; 4] {
         for (((y, a), b), u) in self.y.iter_mut().zip(self.a).zip(self.b).zip(u) {
             *y = a * *y + b * u;
         }
@@ -117,33 +121,50 @@ impl Lags {
 }
 
 /// Four exactly discretised band-passes (see [`Discrete2::band_pass`]) stepped
-/// together. Unused lanes have zero input and stay at rest.
+/// together, in state coordinates where the output is the second state
+/// (`x₁ ← c₁ x₁`: the band-pass output matrix is `[0, c₁]`) and the input is the
+/// unscaled deviate (`Γ ← σ Γ`). Unused lanes have zero coefficients and stay at
+/// rest.
 #[derive(Debug, Clone, Copy, Default)]
 struct ResonancePacket {
     phi: [[[f64; 4]; 2]; 2],
     gamma: [[f64; 4]; 2],
-    c: [[f64; 4]; 2],
     state: [[f64; 4]; 2],
-    sigma: [f64; 4],
-    /// Which DOF each lane adds to, and which deviate drives it.
-    dof: [usize; 4],
-    deviate: [usize; 4],
 }
 
 impl ResonancePacket {
+    /// Put the band-pass `bp` driven by white noise of standard deviation `sigma`
+    /// on `lane`.
+    fn set(&mut self, lane: usize, bp: &Discrete2, sigma: f64) {
+        let (phi, gamma, c) = bp.coefficients();
+        assert!(
+            c[0] == 0.0 && c[1] != 0.0,
+            "a band-pass observes its second state"
+        );
+        // x' = S x with S = diag(1, c₁): Φ' = S Φ S⁻¹, Γ' = σ S Γ.
+        let k = c[1];
+        self.phi[0][0][lane] = phi[0][0];
+        self.phi[0][1][lane] = phi[0][1] / k;
+        self.phi[1][0][lane] = phi[1][0] * k;
+        self.phi[1][1][lane] = phi[1][1];
+        self.gamma[0][lane] = sigma * gamma[0];
+        self.gamma[1][lane] = sigma * k * gamma[1];
+    }
+
     #[inline]
-    fn step(&mut self, z: [f64; 4]) -> [f64; 4] {
-        let mut y = [0.0; 4];
+    #[expect(
+        clippy::needless_range_loop,
+        reason = "lane-wise update of struct-of-arrays state"
+    )]
+    fn step(&mut self, z: &[f64; 4]) -> [f64; 4] {
         for i in 0..4 {
-            let u = self.sigma[i] * z[i];
             let [x0, x1] = [self.state[0][i], self.state[1][i]];
-            let n0 = self.phi[0][0][i] * x0 + self.phi[0][1][i] * x1 + self.gamma[0][i] * u;
-            let n1 = self.phi[1][0][i] * x0 + self.phi[1][1][i] * x1 + self.gamma[1][i] * u;
-            self.state[0][i] = n0;
-            self.state[1][i] = n1;
-            y[i] = self.c[0][i] * n0 + self.c[1][i] * n1;
+            self.state[0][i] =
+                self.phi[0][0][i] * x0 + self.phi[0][1][i] * x1 + self.gamma[0][i] * z[i];
+            self.state[1][i] =
+                self.phi[1][0][i] * x0 + self.phi[1][1][i] * x1 + self.gamma[1][i] * z[i];
         }
-        y
+        self.state[1]
     }
 }
 
@@ -153,43 +174,46 @@ impl Jitter {
         let dofs = specs.dofs();
         // White noise of one-sided ASD `a` sampled every `dt` has σ = a √(1/(2 dt)).
         let sigma = |asd: f64| asd * (0.5 / dt_s).sqrt();
-        let mut resonances = Vec::new();
-        let mut lane = 4;
+        let mut resonances: Vec<ResonancePacket> = Vec::new();
+        let mut dof_lanes = [(0, 0); 4];
         let mut count = 0;
         for (dof, spec) in dofs.iter().enumerate() {
+            let start = count;
             for r in &spec.resonances {
-                if lane == 4 {
+                if count % 4 == 0 {
                     resonances.push(ResonancePacket::default());
-                    lane = 0;
                 }
                 let p = resonances.last_mut().expect("a packet was just pushed");
-                let (phi, gamma, c) = Discrete2::band_pass(r.f_hz, r.q, dt_s).coefficients();
-                for (i, j) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
-                    p.phi[i][j][lane] = phi[i][j];
-                }
-                for k in 0..2 {
-                    p.gamma[k][lane] = gamma[k];
-                    p.c[k][lane] = c[k];
-                }
-                p.sigma[lane] = sigma(r.peak_asd);
-                p.dof[lane] = dof;
-                p.deviate[lane] = WHITE_DEVIATES + count;
-                lane += 1;
+                p.set(
+                    count % 4,
+                    &Discrete2::band_pass(r.f_hz, r.q, dt_s),
+                    sigma(r.peak_asd),
+                );
                 count += 1;
             }
+            dof_lanes[dof] = (start, count);
         }
         Jitter {
-            drift: Lags::new(|d| {
-                let s = dofs[d];
-                Discrete1::new(s.drift_corner_hz, s.drift_ref_hz / s.drift_corner_hz, dt_s)
-            }),
-            drift_sigma: dofs.map(|s| sigma(s.drift_asd)),
-            air: [0, 1].map(|_| Lags::new(|d| Discrete1::new(dofs[d].air_corner_hz, 1.0, dt_s))),
-            air_sigma: dofs.map(|s| sigma(s.air_asd)),
+            drift: Lags::new(
+                |d| {
+                    let s = dofs[d];
+                    Discrete1::new(s.drift_corner_hz, s.drift_ref_hz / s.drift_corner_hz, dt_s)
+                },
+                dofs.map(|s| sigma(s.drift_asd)),
+            ),
+            air: [
+                Lags::new(
+                    |d| Discrete1::new(dofs[d].air_corner_hz, 1.0, dt_s),
+                    dofs.map(|s| sigma(s.air_asd)),
+                ),
+                Lags::new(|d| Discrete1::new(dofs[d].air_corner_hz, 1.0, dt_s), [1.0; 4]),
+            ],
             floor_sigma: dofs.map(|s| sigma(s.floor_asd)),
+            outputs: vec![0.0; 4 * resonances.len()],
+            scratch: vec![0.0; WHITE_DEVIATES + 4 * resonances.len()],
             resonances,
             resonance_count: count,
-            scratch: vec![0.0; WHITE_DEVIATES + count],
+            dof_lanes,
         }
     }
 
@@ -198,35 +222,56 @@ impl Jitter {
         WHITE_DEVIATES + self.resonance_count
     }
 
+    /// Length of the deviate slice [`Jitter::step_with`] takes: the deviates,
+    /// then zeros up to a whole packet of resonances.
+    pub fn padded_deviates(&self) -> usize {
+        WHITE_DEVIATES + 4 * self.resonances.len()
+    }
+
     /// Advance one sample and return the jitter of `[x, y, θy, θx]`, SI.
     pub fn step(&mut self, noise: &mut Noise) -> [f64; 4] {
         let mut z = std::mem::take(&mut self.scratch);
-        noise.fill_normal(&mut z);
+        noise.fill_normal(&mut z[..self.deviates()]);
         let y = self.step_with(&z);
         self.scratch = z;
         y
     }
 
     /// Advance one sample driven by the standard normal deviates `z`
-    /// (`z.len()` = [`Jitter::deviates`], laid out as the type's doc says) and
-    /// return the jitter of `[x, y, θy, θx]`, SI.
+    /// (`z.len()` = [`Jitter::padded_deviates`], laid out as the type's doc says;
+    /// the padding must be zero) and return the jitter of `[x, y, θy, θx]`, SI.
     #[inline]
     pub fn step_with(&mut self, z: &[f64]) -> [f64; 4] {
-        assert_eq!(z.len(), self.deviates(), "one deviate per jitter source");
-        let lanes = |at: usize, sigma: &[f64; 4]| std::array::from_fn(|i| sigma[i] * z[at + i]);
-        let drift = self.drift.step(lanes(0, &self.drift_sigma));
-        let a0 = self.air[0].step(lanes(4, &self.air_sigma));
-        let air = self.air[1].step(a0);
-        let floor: [f64; 4] = lanes(8, &self.floor_sigma);
-        let mut total: [f64; 4] = std::array::from_fn(|i| drift[i] + air[i] + floor[i]);
-        let mut left = self.resonance_count;
-        for p in &mut self.resonances {
-            // Unused lanes (past the last resonance) read deviate 0 with σ = 0.
-            let y = p.step(p.deviate.map(|k| z[k]));
-            for (lane, y) in y.iter().enumerate().take(left.min(4)) {
-                total[p.dof[lane]] += y;
+        assert_eq!(
+            z.len(),
+            self.padded_deviates(),
+            "one deviate per jitter source, padded to whole packets"
+        );
+        let (white, bands) = z.split_at(WHITE_DEVIATES);
+        let four = |at: usize| -> &[f64; 4] {
+            white[at..at + 4]
+                .try_into()
+                .expect("twelve white deviates")
+        };
+        let drift = self.drift.step(four(0));
+        let a0 = self.air[0].step(four(4));
+        let air = self.air[1].step(&a0);
+        let floor = four(8);
+        let mut total: [f64; 4] =
+            std::array::from_fn(|d| drift[d] + air[d] + self.floor_sigma[d] * floor[d]);
+        for ((p, out), z) in self
+            .resonances
+            .iter_mut()
+            .zip(self.outputs.chunks_exact_mut(4))
+            .zip(bands.chunks_exact(4))
+        {
+            let z: &[f64; 4] = z.try_into().expect("chunks of four");
+            out.copy_from_slice(&p.step(z));
+        }
+        for (t, &(start, end)) in total.iter_mut().zip(&self.dof_lanes) {
+            for y in &self.outputs[start..end] {
+                *t += y;
             }
-            left = left.saturating_sub(4);
         }
         total
     }
