@@ -78,7 +78,7 @@ impl DofJitterSpec {
 /// the noise level σ is folded into its input coefficient. One step takes every
 /// deviate it needs at once ([`Jitter::step_with`]): `drift[4], air[4], floor[4]`,
 /// then one per resonance in the order of the specs ([`Jitter::deviates`] in
-/// all), then zeros up to a whole packet ([`Jitter::padded_deviates`]).
+/// all).
 #[derive(Debug, Clone)]
 pub struct Jitter {
     drift: Lags,
@@ -210,7 +210,7 @@ impl Jitter {
             ],
             floor_sigma: dofs.map(|s| sigma(s.floor_asd)),
             outputs: vec![0.0; 4 * resonances.len()],
-            scratch: vec![0.0; WHITE_DEVIATES + 4 * resonances.len()],
+            scratch: vec![0.0; WHITE_DEVIATES + count],
             resonances,
             resonance_count: count,
             dof_lanes,
@@ -222,31 +222,21 @@ impl Jitter {
         WHITE_DEVIATES + self.resonance_count
     }
 
-    /// Length of the deviate slice [`Jitter::step_with`] takes: the deviates,
-    /// then zeros up to a whole packet of resonances.
-    pub fn padded_deviates(&self) -> usize {
-        WHITE_DEVIATES + 4 * self.resonances.len()
-    }
-
     /// Advance one sample and return the jitter of `[x, y, θy, θx]`, SI.
     pub fn step(&mut self, noise: &mut Noise) -> [f64; 4] {
         let mut z = std::mem::take(&mut self.scratch);
-        noise.fill_normal(&mut z[..self.deviates()]);
+        noise.fill_normal(&mut z);
         let y = self.step_with(&z);
         self.scratch = z;
         y
     }
 
     /// Advance one sample driven by the standard normal deviates `z`
-    /// (`z.len()` = [`Jitter::padded_deviates`], laid out as the type's doc says;
-    /// the padding must be zero) and return the jitter of `[x, y, θy, θx]`, SI.
+    /// (`z.len()` = [`Jitter::deviates`], laid out as the type's doc says) and
+    /// return the jitter of `[x, y, θy, θx]`, SI.
     #[inline]
     pub fn step_with(&mut self, z: &[f64]) -> [f64; 4] {
-        assert_eq!(
-            z.len(),
-            self.padded_deviates(),
-            "one deviate per jitter source, padded to whole packets"
-        );
+        assert_eq!(z.len(), self.deviates(), "one deviate per jitter source");
         let (white, bands) = z.split_at(WHITE_DEVIATES);
         let four = |at: usize| -> &[f64; 4] {
             white[at..at + 4]
@@ -259,14 +249,18 @@ impl Jitter {
         let floor = four(8);
         let mut total: [f64; 4] =
             std::array::from_fn(|d| drift[d] + air[d] + self.floor_sigma[d] * floor[d]);
-        for ((p, out), z) in self
+        for (j, (p, out)) in self
             .resonances
             .iter_mut()
             .zip(self.outputs.chunks_exact_mut(4))
-            .zip(bands.chunks_exact(4))
+            .enumerate()
         {
-            let z: &[f64; 4] = z.try_into().expect("chunks of four");
-            out.copy_from_slice(&p.step(z));
+            // Lanes past the last resonance get 0 (a select, not a short copy).
+            let zj: [f64; 4] = std::array::from_fn(|i| {
+                let k = 4 * j + i;
+                if k < bands.len() { bands[k] } else { 0.0 }
+            });
+            out.copy_from_slice(&p.step(&zj));
         }
         for (t, &(start, end)) in total.iter_mut().zip(&self.dof_lanes) {
             for y in &self.outputs[start..end] {

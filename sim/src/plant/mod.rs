@@ -263,8 +263,7 @@ pub struct Plant {
     psd_channels: Channels,
     noise: Noise,
     /// The standard normal deviates of one sample, drawn together: jitter of the
-    /// four DOFs in order (padded with zeros, see [`Jitter::step_with`]), then
-    /// the NF, FF and PSD channels.
+    /// four DOFs in order, then the NF, FF and PSD channels.
     deviates: Vec<f64>,
     jitter: Jitter,
     piezos: Piezos,
@@ -283,7 +282,7 @@ impl Plant {
             .ok_or_else(|| NoPlant(bench.name.clone()))?;
         let dt_s = 1.0 / config.rate_hz;
         let jitter = Jitter::new(&config.jitter, dt_s);
-        let deviates = jitter.padded_deviates() + READOUT_DEVIATES;
+        let deviates = jitter.deviates() + READOUT_DEVIATES;
         Ok(Plant {
             qpd: bench.qpd,
             nf: PathOptics::new(bench, &bench.nf),
@@ -350,11 +349,8 @@ impl Plant {
     /// kept as [`Plant::last`]).
     pub fn step(&mut self, volts: PiezoVolts) -> &PlantSample {
         let tilt = self.piezos.step(volts);
-        let (jitter_z, readout_z) = self
-            .deviates
-            .split_at_mut(self.jitter.padded_deviates());
-        self.noise.fill_normal(&mut jitter_z[..self.jitter.deviates()]);
-        self.noise.fill_normal(readout_z);
+        self.noise.fill_normal(&mut self.deviates);
+        let (jitter_z, readout_z) = self.deviates.split_at(self.jitter.deviates());
         let jit = self.jitter.step_with(jitter_z);
         self.stage.advance(self.dt_s);
 
@@ -375,7 +371,7 @@ impl Plant {
             theta_x_rad: jitter.theta_x_rad + atx + off.theta_x_rad,
         };
 
-        let readout_z: &[f64; READOUT_DEVIATES] = (&*readout_z)
+        let readout_z: &[f64; READOUT_DEVIATES] = readout_z
             .try_into()
             .expect("the deviate buffer ends with the readout's");
         let pf = self.faults.qpd_power_factor;
