@@ -1,26 +1,843 @@
-//! The plant's one source of randomness: a seeded, portable generator, so the
-//! same seed gives bit-identical streams on every run and every machine.
+//! The plant's one source of randomness: seeded, portable, fast Gaussian noise.
+//!
+//! # Why it exists
+//!
+//! The virtual bench's plant must run at least 1000x real time at 10 kHz (at most
+//! 100 ns per sample) and draws about 30 standard normal deviates per sample, so
+//! the deviates are a large share of its budget. `rand_distr::StandardNormal` over
+//! one xoshiro256++ makes every draw wait for the previous step of the one state
+//! chain and runs a generic ziggurat per call. This module generates deviates in
+//! blocks, from several independent state chains, with a ziggurat fused into the
+//! generation loop, while keeping the plant's contract: the same seed gives a
+//! bit-identical stream on every run and every machine. `cargo bench -p bpc-sim
+//! --bench noise` measures it against that peer.
+//!
+//! # Generator
+//!
+//! Four xoshiro256++ streams (Blackman and Vigna; 256-bit state, period 2^256 - 1,
+//! passes BigCrush and PractRand; the `++` scrambler leaves no linear artefacts in
+//! the low bits, which matters because the layer index comes from them) are
+//! stepped in lockstep in struct-of-arrays form, so the four state chains are
+//! independent and overlap in the CPU instead of waiting for each other. Stream 0
+//! is seeded exactly like `rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64`: its
+//! state is the first four outputs of SplitMix64 started at the seed (never all
+//! zero). Stream k+1 is stream k advanced by the published xoshiro256 jump
+//! polynomial (2^128 steps), so the streams are provably non-overlapping stretches
+//! of one xoshiro256++ sequence, each 2^128 draws long. A fifth stream, one more
+//! jump ahead, is a scalar fallback that feeds only the rare slow path (below). In
+//! a block, the raw word at position p comes from stream p mod 4.
+//!
+//! A counter-based generator was considered and rejected: the cheap ones
+//! (wyrand-style Weyl counters with one multiply) are not in xoshiro's class of
+//! statistical evidence, and the strong ones (SplitMix64 itself, Philox) cost more
+//! multiplies per word than xoshiro256++ costs in shifts and xors.
+//!
+//! # Transform
+//!
+//! A 256-layer ziggurat of Marsaglia and Tsang (2000) for the unnormalised density
+//! f(x) = exp(-x^2/2), written for this module. Each raw 64-bit word gives a layer
+//! (bits 0..8), a sign (bit 8) and a uniform magnitude (bits 12..64: the 52-bit
+//! integer k gives (k + 1/2) 2^-52, a grid symmetric about 1/2 that never hits 0
+//! or 1). About 98.8 % of draws are accepted by one multiply and one compare
+//! against the layer's inner width. The rest go out of line: the exact wedge test
+//! against f for the upper layers, or Marsaglia's exact tail method (a = -ln(U1)/r,
+//! b = -ln(U2), accept when 2b > a^2) beyond r = 3.654... for the base layer; a
+//! rejected candidate is replaced by a fresh one from the fallback stream. Most
+//! wedge tests are decided without `exp` by two straight lines that bracket f on
+//! the wedge (the chord through its corners and the tangent at its midpoint; which
+//! one is above depends on the curvature), with a 1e-12 margin so the lines only
+//! decide where they are certainly right. The result is exactly Gaussian up to f64
+//! rounding: no central-limit sums, no truncation. The tables are computed once,
+//! at first use (a `LazyLock`), by bisecting r so that all 256 layers have the same
+//! area to f64 precision.
+//!
+//! # Determinism contract
+//!
+//! Deviates are produced in blocks of [`BLOCK`]: position p of every block comes
+//! from the same stream, and the fallback stream is consumed in block order.
+//! [`Noise::normal`] pops from a buffered block and [`Noise::fill_normal`] drains
+//! it and then generates whole blocks in place, so the stream depends only on the
+//! seed, never on how it is consumed: any mix of `normal()` and `fill_normal` calls
+//! of any lengths yields the same numbers as `normal()` alone, and a `Clone`
+//! continues exactly where the original is. All arithmetic is IEEE-754 f64 with
+//! no fused multiply-adds (Rust never contracts `a * b + c`), and `exp`, `ln` and
+//! `erfc` come from the pure-Rust `libm` crate rather than the platform's C
+//! library, so the stream is bit-identical on every machine.
 
-use rand::SeedableRng;
-use rand_distr::{Distribution, StandardNormal};
-use rand_xoshiro::Xoshiro256PlusPlus;
+use std::sync::LazyLock;
 
-/// Seeded Gaussian noise source.
+/// Number of deviates generated per refill: the unit of the determinism contract.
+pub const BLOCK: usize = 256;
+
+/// Independent xoshiro256++ streams stepped in lockstep.
+const LANES: usize = 4;
+
+/// Number of ziggurat layers (a power of two: the index is the low 8 bits).
+const LAYERS: usize = 256;
+
+/// 2^-53: converts a 53-bit integer into a fraction of one.
+const TWO_POW_MINUS_53: f64 = 1.0 / (1u64 << 53) as f64;
+
+/// The xoshiro256 jump polynomial: advancing by it equals 2^128 steps.
+const JUMP: [u64; 4] = [
+    0x180e_c6d3_3cfd_0aba,
+    0xd5a6_1266_f0c9_392c,
+    0xa958_2618_e03f_c9aa,
+    0x39ab_dc45_29b1_661c,
+];
+
+/// SplitMix64 (Steele, Lea and Flood): expands a 64-bit seed into generator states.
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+}
+
+/// One scalar xoshiro256++ state.
+#[derive(Debug, Clone)]
+struct Xoshiro256pp([u64; 4]);
+
+impl Xoshiro256pp {
+    /// The state `rand_xoshiro`'s `seed_from_u64` would give.
+    fn from_seed(seed: u64) -> Self {
+        let mut sm = SplitMix64(seed);
+        Xoshiro256pp([sm.next_u64(), sm.next_u64(), sm.next_u64(), sm.next_u64()])
+    }
+
+    fn next_u64(&mut self) -> u64 {
+        let s = &mut self.0;
+        let out = s[0].wrapping_add(s[3]).rotate_left(23).wrapping_add(s[0]);
+        let t = s[1] << 17;
+        s[2] ^= s[0];
+        s[3] ^= s[1];
+        s[1] ^= s[2];
+        s[0] ^= s[3];
+        s[2] ^= t;
+        s[3] = s[3].rotate_left(45);
+        out
+    }
+
+    /// Advance by 2^128 steps (the reference jump: a GF(2) polynomial in the step).
+    fn jump(&mut self) {
+        let mut acc = [0u64; 4];
+        for word in JUMP {
+            for bit in 0..64 {
+                if (word >> bit) & 1 == 1 {
+                    for (a, s) in acc.iter_mut().zip(self.0) {
+                        *a ^= s;
+                    }
+                }
+                self.next_u64();
+            }
+        }
+        self.0 = acc;
+    }
+
+    /// A uniform in [0, 1) from the top 53 bits.
+    fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * TWO_POW_MINUS_53
+    }
+
+    /// A uniform in (0, 1], safe to take the logarithm of.
+    fn uniform_open0(&mut self) -> f64 {
+        ((self.next_u64() >> 11) + 1) as f64 * TWO_POW_MINUS_53
+    }
+}
+
+/// [`LANES`] xoshiro256++ states in struct-of-arrays form: `s[w][k]` is word `w`
+/// of stream `k`.
+#[derive(Debug, Clone)]
+struct Lanes {
+    s: [[u64; LANES]; 4],
+}
+
+impl Lanes {
+    fn from_streams(streams: &[Xoshiro256pp; LANES]) -> Self {
+        let mut s = [[0u64; LANES]; 4];
+        for (k, stream) in streams.iter().enumerate() {
+            for (w, word) in stream.0.iter().enumerate() {
+                s[w][k] = *word;
+            }
+        }
+        Lanes { s }
+    }
+
+    /// Step all streams once and hand `sink` each stream's output word, stream 0
+    /// first; `sink` is inlined, so the words stay in registers.
+    #[inline(always)]
+    fn step(s: &mut [[u64; LANES]; 4], mut sink: impl FnMut(usize, u64)) {
+        let [s0, s1, s2, s3] = s;
+        for k in 0..LANES {
+            let word = s0[k]
+                .wrapping_add(s3[k])
+                .rotate_left(23)
+                .wrapping_add(s0[k]);
+            let t = s1[k] << 17;
+            s2[k] ^= s0[k];
+            s3[k] ^= s1[k];
+            s1[k] ^= s2[k];
+            s0[k] ^= s3[k];
+            s2[k] ^= t;
+            s3[k] = s3[k].rotate_left(45);
+            sink(k, word);
+        }
+    }
+}
+
+/// f(x) = exp(-x^2/2), the unnormalised standard normal density (portable `libm`).
+fn density(x: f64) -> f64 {
+    libm::exp(-0.5 * x * x)
+}
+
+/// The ziggurat's tables, for layers `i` in `0..LAYERS`: layer 0 is the base
+/// (a rectangle of width `x[0]` and height f(r), holding the tail beyond r), layer
+/// `i >= 1` is the box of width `x[i]` between heights f(x[i]) and f(x[i+1]).
+/// All layers have the same area.
+#[derive(Debug)]
+struct Ziggurat {
+    /// Layer edges `x[0..=LAYERS]`: `x[0]` = area / f(r), `x[1]` = r, `x[LAYERS]` = 0.
+    x: [f64; LAYERS + 1],
+    /// Heights f(x[i]); `f[0]` = 0 (the base layer starts at the axis), `f[LAYERS]` = 1.
+    f: [f64; LAYERS + 1],
+    /// The fast path's one lookup, by layer and sign bit (the low 9 bits of the
+    /// raw word): `[x[i], x[i+1]]` for layer `i`, and `[-x[i], x[i+1]]` at
+    /// `LAYERS + i`, so the width carries the candidate's sign and the acceptance
+    /// bound sits in the same 16 bytes.
+    fast: [[f64; 2]; 2 * LAYERS],
+    /// Per layer `i >= 1`, straight lines bracketing f over the wedge
+    /// `x[i+1] <= |x| <= x[i]`, so most wedge tests need no `exp`.
+    squeeze: [Squeeze; LAYERS],
+}
+
+/// Two lines bounding f on one wedge, each `height(|x|) = at + slope * |x|`: the
+/// chord through the wedge's corners and the tangent at its midpoint. Where f is
+/// convex (|x| >= 1) the tangent is below f and the chord above; where f is
+/// concave (|x| <= 1) the other way round; a wedge straddling 1 has no squeeze.
+#[derive(Debug, Clone, Copy, Default)]
+struct Squeeze {
+    below: Line,
+    above: Line,
+    /// False for the base layer and the wedge straddling |x| = 1.
+    usable: bool,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Line {
+    at: f64,
+    slope: f64,
+}
+
+impl Line {
+    fn height(self, abs_x: f64) -> f64 {
+        self.at + self.slope * abs_x
+    }
+}
+
+/// Absolute safety margin of the squeeze tests: far above the rounding error of
+/// the lines (about 1e-16 on heights of at most 1), so the lines decide only
+/// where they are certainly right and f itself decides the rest exactly.
+const SQUEEZE_MARGIN: f64 = 1e-12;
+
+impl Ziggurat {
+    /// The tail start r (the right edge of layer 1).
+    fn r(&self) -> f64 {
+        self.x[1]
+    }
+
+    /// Layer edges for tail start `r`, and how far the top layer misses the common
+    /// area: > 0 when the layers reach the peak too early (r too small), < 0 when
+    /// they fall short (r too large).
+    fn edges(r: f64) -> ([f64; LAYERS + 1], f64, f64) {
+        let tail = (std::f64::consts::PI / 2.0).sqrt() * libm::erfc(r / std::f64::consts::SQRT_2);
+        let area = r * density(r) + tail;
+        let mut x = [0.0; LAYERS + 1];
+        x[0] = area / density(r);
+        x[1] = r;
+        for i in 1..LAYERS - 1 {
+            let y = density(x[i]) + area / x[i];
+            if y >= 1.0 {
+                return (x, area, 1.0);
+            }
+            x[i + 1] = (-2.0 * libm::log(y)).sqrt();
+        }
+        let top = LAYERS - 1;
+        (x, area, density(x[top]) + area / x[top] - 1.0)
+    }
+
+    fn new() -> Self {
+        let (mut lo, mut hi) = (3.0f64, 4.5f64);
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if mid <= lo || mid >= hi {
+                break;
+            }
+            if Self::edges(mid).2 > 0.0 {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let (mut x, _, _) = Self::edges(hi);
+        x[LAYERS] = 0.0;
+        let mut f = [0.0; LAYERS + 1];
+        for i in 1..LAYERS {
+            f[i] = density(x[i]);
+        }
+        f[LAYERS] = 1.0;
+        let mut fast = [[0.0; 2]; 2 * LAYERS];
+        for i in 0..LAYERS {
+            fast[i] = [x[i], x[i + 1]];
+            fast[LAYERS + i] = [-x[i], x[i + 1]];
+        }
+        let mut squeeze = [Squeeze::default(); LAYERS];
+        for (i, sq) in squeeze.iter_mut().enumerate().skip(1) {
+            let (outer, inner) = (x[i], x[i + 1]);
+            let chord_slope = (f[i + 1] - f[i]) / (inner - outer);
+            let chord = Line {
+                at: f[i] - chord_slope * outer,
+                slope: chord_slope,
+            };
+            let mid = 0.5 * (outer + inner);
+            let tangent_slope = -mid * density(mid);
+            let tangent = Line {
+                at: density(mid) - tangent_slope * mid,
+                slope: tangent_slope,
+            };
+            *sq = if inner >= 1.0 {
+                Squeeze {
+                    below: tangent,
+                    above: chord,
+                    usable: true,
+                }
+            } else if outer <= 1.0 {
+                Squeeze {
+                    below: chord,
+                    above: tangent,
+                    usable: true,
+                }
+            } else {
+                Squeeze::default()
+            };
+        }
+        Ziggurat {
+            x,
+            f,
+            fast,
+            squeeze,
+        }
+    }
+
+    /// Split a raw word into its layer, a candidate in (-x[layer], x[layer]), and
+    /// the width under which the candidate is accepted at once.
+    ///
+    /// Bits 0..8 pick the layer, bit 8 the sign, bits 12..64 the magnitude: the
+    /// 52-bit integer k gives the uniform (k + 1/2) 2^-52, a grid symmetric about
+    /// 1/2 that never hits 0 or 1, computed exactly as (1 + k 2^-52) - (1 - 2^-53).
+    #[inline(always)]
+    fn candidate(&self, word: u64) -> (usize, f64, f64) {
+        let [signed_width, accept] = self.fast[(word as usize) & (2 * LAYERS - 1)];
+        let one_plus = f64::from_bits((word >> 12) | 0x3ff0_0000_0000_0000);
+        let uniform = one_plus - (1.0 - TWO_POW_MINUS_53);
+        (
+            (word as usize) & (LAYERS - 1),
+            uniform * signed_width,
+            accept,
+        )
+    }
+
+    /// The ziggurat for one raw word: the fast path inline, the rest out of line.
+    #[inline(always)]
+    fn deviate(&self, word: u64, fallback: &mut Xoshiro256pp) -> f64 {
+        let (_, x, accept) = self.candidate(word);
+        if x.abs() < accept {
+            x
+        } else {
+            self.slow(word, fallback)
+        }
+    }
+
+    /// Finish a candidate (from `word`) that missed the fast path: the exact wedge
+    /// or tail test, then fresh candidates from `fallback` until one is accepted.
+    #[cold]
+    #[inline(never)]
+    fn slow(&self, mut word: u64, fallback: &mut Xoshiro256pp) -> f64 {
+        loop {
+            let (layer, x, accept) = self.candidate(word);
+            if x.abs() < accept {
+                return x;
+            }
+            if layer == 0 {
+                return self.tail(x.is_sign_negative(), fallback);
+            }
+            let y = self.f[layer] + fallback.uniform() * (self.f[layer + 1] - self.f[layer]);
+            let sq = self.squeeze[layer];
+            let abs_x = x.abs();
+            if sq.usable && y < sq.below.height(abs_x) - SQUEEZE_MARGIN {
+                return x;
+            }
+            let surely_above = sq.usable && y > sq.above.height(abs_x) + SQUEEZE_MARGIN;
+            if !surely_above && y < density(x) {
+                return x;
+            }
+            word = fallback.next_u64();
+        }
+    }
+
+    /// A deviate from the normal tail beyond r (Marsaglia 1964), with the given sign.
+    fn tail(&self, negative: bool, fallback: &mut Xoshiro256pp) -> f64 {
+        let r = self.r();
+        loop {
+            let a = -libm::log(fallback.uniform_open0()) / r;
+            let b = -libm::log(fallback.uniform_open0());
+            if 2.0 * b > a * a {
+                return if negative { -(r + a) } else { r + a };
+            }
+        }
+    }
+}
+
+static ZIGGURAT: LazyLock<Ziggurat> = LazyLock::new(Ziggurat::new);
+
+/// The generator state proper (without the output buffer, so a block can be
+/// generated into the buffer or straight into a caller's slice).
+#[derive(Debug, Clone)]
+struct Source {
+    lanes: Lanes,
+    fallback: Xoshiro256pp,
+}
+
+impl Source {
+    fn new(seed: u64) -> Self {
+        let mut stream = Xoshiro256pp::from_seed(seed);
+        let mut streams = [const { Xoshiro256pp([0; 4]) }; LANES];
+        for slot in &mut streams {
+            *slot = stream.clone();
+            stream.jump();
+        }
+        Source {
+            lanes: Lanes::from_streams(&streams),
+            fallback: stream,
+        }
+    }
+
+    /// The next block of deviates: generation and the ziggurat's fast path fused in
+    /// one pass, so the raw words never leave registers.
+    fn block(&mut self, out: &mut [f64; BLOCK]) {
+        let zig = &*ZIGGURAT;
+        let mut state = self.lanes.s;
+        for chunk in out.chunks_exact_mut(LANES) {
+            Lanes::step(&mut state, |k, word| {
+                chunk[k] = zig.deviate(word, &mut self.fallback);
+            });
+        }
+        self.lanes.s = state;
+    }
+}
+
+/// The buffered block (its own type so `Debug` does not print 256 numbers).
+#[derive(Clone)]
+struct Block([f64; BLOCK]);
+
+impl std::fmt::Debug for Block {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Block([f64; {BLOCK}])")
+    }
+}
+
+/// Seeded Gaussian noise source: standard normal deviates whose sequence depends
+/// only on the seed (see the module doc for the generator and the contract).
 #[derive(Debug, Clone)]
 pub struct Noise {
-    rng: Xoshiro256PlusPlus,
+    source: Source,
+    block: Block,
+    /// Index of the next unread deviate in `block`; [`BLOCK`] when it is used up.
+    next: usize,
 }
 
 impl Noise {
     /// A generator for `seed`.
     pub fn new(seed: u64) -> Self {
         Noise {
-            rng: Xoshiro256PlusPlus::seed_from_u64(seed),
+            source: Source::new(seed),
+            block: Block([0.0; BLOCK]),
+            next: BLOCK,
         }
     }
 
     /// One standard normal deviate.
+    #[inline]
     pub fn normal(&mut self) -> f64 {
-        StandardNormal.sample(&mut self.rng)
+        match self.block.0.get(self.next) {
+            Some(&x) => {
+                self.next += 1;
+                x
+            }
+            None => self.refill_and_take(),
+        }
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn refill_and_take(&mut self) -> f64 {
+        self.source.block(&mut self.block.0);
+        self.next = 1;
+        self.block.0[0]
+    }
+
+    /// Fill `out` with the next `out.len()` deviates: the same numbers as that many
+    /// calls of [`Noise::normal`], generated in bulk.
+    pub fn fill_normal(&mut self, out: &mut [f64]) {
+        let buffered = &self.block.0[self.next..];
+        let n = buffered.len().min(out.len());
+        out[..n].copy_from_slice(&buffered[..n]);
+        self.next += n;
+        let mut blocks = out[n..].chunks_exact_mut(BLOCK);
+        for chunk in &mut blocks {
+            let chunk: &mut [f64; BLOCK] =
+                chunk.try_into().expect("chunks_exact gives whole blocks");
+            self.source.block(chunk);
+        }
+        let rest = blocks.into_remainder();
+        if !rest.is_empty() {
+            self.source.block(&mut self.block.0);
+            rest.copy_from_slice(&self.block.0[..rest.len()]);
+            self.next = rest.len();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngCore, SeedableRng};
+    use rand_xoshiro::Xoshiro256PlusPlus;
+
+    /// About a million deviates: the statistical bounds below are written for this N.
+    const N: usize = 1 << 20;
+
+    fn sample(seed: u64, n: usize) -> Vec<f64> {
+        let mut out = vec![0.0; n];
+        Noise::new(seed).fill_normal(&mut out);
+        out
+    }
+
+    fn bits(xs: &[f64]) -> Vec<u64> {
+        xs.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// Standard normal CDF via the portable `libm::erf`.
+    fn phi(x: f64) -> f64 {
+        0.5 * (1.0 + libm::erf(x / std::f64::consts::SQRT_2))
+    }
+
+    /// P(|X| > t) for a standard normal X.
+    fn two_sided_tail(t: f64) -> f64 {
+        libm::erfc(t / std::f64::consts::SQRT_2)
+    }
+
+    #[test]
+    fn streams_are_xoshiro256pp_seeded_like_rand_xoshiro_and_jumped_apart() {
+        let seed = 0x5eed_0fb9;
+        let mut source = Source::new(seed);
+        let mut words = [0u64; BLOCK];
+        for step in 0..BLOCK / LANES {
+            Lanes::step(&mut source.lanes.s, |k, word| {
+                words[step * LANES + k] = word
+            });
+        }
+        let mut reference = Xoshiro256PlusPlus::seed_from_u64(seed);
+        for lane in 0..LANES {
+            let mut r = reference.clone();
+            for step in 0..BLOCK / LANES {
+                assert_eq!(
+                    words[step * LANES + lane],
+                    r.next_u64(),
+                    "lane {lane} step {step}"
+                );
+            }
+            reference.jump();
+        }
+        // The fallback is the fifth jumped stream.
+        assert_eq!(source.fallback.next_u64(), reference.next_u64());
+    }
+
+    #[test]
+    fn same_seed_gives_the_same_stream() {
+        assert_eq!(bits(&sample(42, 10_000)), bits(&sample(42, 10_000)));
+    }
+
+    #[test]
+    fn different_seeds_give_different_streams() {
+        let streams: Vec<Vec<u64>> = [0u64, 1, 2, 42, u64::MAX]
+            .iter()
+            .map(|&s| bits(&sample(s, 2_000)))
+            .collect();
+        for (a, sa) in streams.iter().enumerate() {
+            for sb in &streams[a + 1..] {
+                let same = sa.iter().zip(sb).filter(|(x, y)| x == y).count();
+                assert_eq!(same, 0, "two seeds share {same} of 2000 deviates");
+            }
+        }
+    }
+
+    #[test]
+    fn any_mix_of_normal_and_fill_normal_gives_the_same_stream() {
+        let total = 5 * BLOCK + 77;
+        let mut one_by_one = Noise::new(9);
+        let reference: Vec<u64> = (0..total).map(|_| one_by_one.normal().to_bits()).collect();
+
+        // Lengths straddle block boundaries from every side; 0 means one `normal()`.
+        let pattern = [3usize, 0, 250, 0, 0, 256, 1, 257, 0, 511, 0, 13, 1000];
+        let mut mixed = Noise::new(9);
+        let mut got = Vec::new();
+        for &len in pattern.iter().cycle() {
+            if got.len() >= total {
+                break;
+            }
+            if len == 0 {
+                got.push(mixed.normal());
+            } else {
+                let mut buf = vec![0.0; len.min(total - got.len())];
+                mixed.fill_normal(&mut buf);
+                got.extend_from_slice(&buf);
+            }
+        }
+        assert_eq!(bits(&got), reference);
+        // An empty fill consumes nothing.
+        let mut a = Noise::new(3);
+        let mut b = Noise::new(3);
+        a.fill_normal(&mut []);
+        assert_eq!(a.normal().to_bits(), b.normal().to_bits());
+    }
+
+    #[test]
+    fn a_clone_continues_identically() {
+        let mut original = Noise::new(11);
+        for _ in 0..300 {
+            original.normal();
+        }
+        let mut copy = original.clone();
+        let a: Vec<u64> = (0..1_000).map(|_| original.normal().to_bits()).collect();
+        let b: Vec<u64> = (0..1_000).map(|_| copy.normal().to_bits()).collect();
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn ziggurat_layers_have_equal_areas_and_meet_the_peak() {
+        let z = &*ZIGGURAT;
+        let r = z.r();
+        assert!((r - 3.654_152_885_361_009).abs() < 1e-9, "r = {r}");
+        let tail = (std::f64::consts::PI / 2.0).sqrt() * libm::erfc(r / std::f64::consts::SQRT_2);
+        let area = r * density(r) + tail;
+        assert!((z.x[0] * density(r) - area).abs() < 1e-15);
+        for i in 1..LAYERS {
+            assert!(z.x[i + 1] < z.x[i], "edges decrease at {i}");
+            let layer = z.x[i] * (z.f[i + 1] - z.f[i]);
+            assert!(
+                (layer - area).abs() < 1e-12 * area,
+                "layer {i}: area {layer} vs {area}"
+            );
+        }
+    }
+
+    #[test]
+    fn squeeze_lines_bracket_the_density_on_every_wedge() {
+        let z = &*ZIGGURAT;
+        let usable = z.squeeze.iter().filter(|sq| sq.usable).count();
+        assert_eq!(usable, LAYERS - 2, "all but the base and the straddling layer");
+        for (i, sq) in z.squeeze.iter().enumerate().filter(|(_, sq)| sq.usable) {
+            for step in 0..=64 {
+                let ax = z.x[i + 1] + (z.x[i] - z.x[i + 1]) * step as f64 / 64.0;
+                let f = density(ax);
+                assert!(sq.below.height(ax) - SQUEEZE_MARGIN < f, "layer {i} at {ax}");
+                assert!(f < sq.above.height(ax) + SQUEEZE_MARGIN, "layer {i} at {ax}");
+            }
+        }
+    }
+
+    // Histogram of |x| in 45 bins of width 0.1 on [0, 4.5) plus one overflow bin,
+    // against the counts the normal CDF predicts: Pearson's chi-square with 45
+    // degrees of freedom has mean 45 and standard deviation sqrt(90) = 9.5; the
+    // bound is mean + 5 sd = 92.4. Bins this narrow resolve single layers (they
+    // are 0.01 to 0.3 wide), so an error confined to a few wedges shows here.
+    #[test]
+    fn histogram_of_magnitudes_matches_the_normal() {
+        let xs = sample(4_242, N);
+        let bins = 45;
+        let mut counts = vec![0usize; bins + 1];
+        for x in &xs {
+            counts[((x.abs() / 0.1) as usize).min(bins)] += 1;
+        }
+        let chi2: f64 = counts
+            .iter()
+            .enumerate()
+            .map(|(b, &c)| {
+                let lo = b as f64 * 0.1;
+                let p = if b == bins {
+                    two_sided_tail(lo)
+                } else {
+                    two_sided_tail(lo) - two_sided_tail(lo + 0.1)
+                };
+                let expected = p * N as f64;
+                (c as f64 - expected).powi(2) / expected
+            })
+            .sum();
+        assert!(chi2 < 45.0 + 5.0 * 90f64.sqrt(), "chi-square {chi2} (45 dof)");
+    }
+
+    // Moments of N standard normal deviates about the known mean 0: the sample mean
+    // of x^k has standard deviation sqrt((E x^2k - (E x^k)^2) / N), i.e.
+    //   k=1: sqrt(1/N)      k=2: sqrt((3-1)/N)      k=3: sqrt(15/N)
+    //   k=4: sqrt((105-9)/N)
+    // (E x^2 = 1, E x^4 = 3, E x^6 = 15, E x^8 = 105). The bounds are 5 of these
+    // standard deviations (about 1 in 1.7 million to fail by chance each).
+    #[test]
+    fn first_four_moments_match_the_standard_normal() {
+        let xs = sample(20_260_101, N);
+        let n = N as f64;
+        let mean_of = |k: i32| xs.iter().map(|x| x.powi(k)).sum::<f64>() / n;
+        let checks = [(1, 0.0, 1.0), (2, 1.0, 2.0), (3, 0.0, 15.0), (4, 3.0, 96.0)];
+        for (k, expected, var) in checks {
+            let got = mean_of(k);
+            let bound = 5.0 * (var / n).sqrt();
+            assert!(
+                (got - expected).abs() < bound,
+                "E x^{k} = {got}, expected {expected} +- {bound}"
+            );
+        }
+    }
+
+    // Kolmogorov-Smirnov: sqrt(N) D is asymptotically Kolmogorov-distributed, with
+    // P(sqrt(N) D > 1.949) = 0.001. At N = 2^20 that bounds D by 0.0019.
+    #[test]
+    fn kolmogorov_smirnov_distance_to_the_normal_cdf_is_small() {
+        let mut xs = sample(777, N);
+        xs.sort_unstable_by(f64::total_cmp);
+        let n = N as f64;
+        let d = xs
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| {
+                let f = phi(x);
+                (f - i as f64 / n).max((i + 1) as f64 / n - f)
+            })
+            .fold(0.0, f64::max);
+        let bound = 1.949 / n.sqrt();
+        assert!(d < bound, "KS distance {d} >= {bound}");
+    }
+
+    // Counts beyond +-t are binomial(N, p) with p = P(|X| > t); the bounds are 5
+    // binomial standard deviations sqrt(N p (1-p)). The thresholds 2 and 3 fall in
+    // the wedges of the upper layers, r = 3.654 is where the tail method takes over,
+    // 4 is inside the tail. The sign split of each count is binomial(count, 1/2).
+    #[test]
+    fn tail_frequencies_match_the_normal() {
+        let xs = sample(31_415, N);
+        let n = N as f64;
+        let r = ZIGGURAT.r();
+        for t in [2.0, 3.0, r, 4.0] {
+            let count = xs.iter().filter(|x| x.abs() > t).count() as f64;
+            let p = two_sided_tail(t);
+            let bound = 5.0 * (n * p * (1.0 - p)).sqrt();
+            assert!(
+                (count - n * p).abs() < bound,
+                "beyond {t}: {count}, expected {} +- {bound}",
+                n * p
+            );
+            let positive = xs.iter().filter(|&&x| x > t).count() as f64;
+            let sign_bound = 5.0 * (count / 4.0).sqrt();
+            assert!(
+                (positive - count / 2.0).abs() < sign_bound,
+                "beyond {t}: {positive} of {count} positive"
+            );
+        }
+    }
+
+    // The tail sampler alone: draws beyond r must follow P(X > x | X > r) =
+    // erfc(x/sqrt2) / erfc(r/sqrt2). KS bound at significance 0.001 as above.
+    #[test]
+    fn tail_method_follows_the_conditional_normal_tail() {
+        let z = &*ZIGGURAT;
+        let r = z.r();
+        let mut fallback = Xoshiro256pp::from_seed(5);
+        let m = 100_000;
+        let mut ts: Vec<f64> = (0..m).map(|_| z.tail(false, &mut fallback)).collect();
+        assert!(ts.iter().all(|&t| t > r));
+        ts.sort_unstable_by(f64::total_cmp);
+        let tail_r = libm::erfc(r / std::f64::consts::SQRT_2);
+        let mf = m as f64;
+        let d = ts
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| {
+                let f = 1.0 - libm::erfc(t / std::f64::consts::SQRT_2) / tail_r;
+                (f - i as f64 / mf).max((i + 1) as f64 / mf - f)
+            })
+            .fold(0.0, f64::max);
+        let bound = 1.949 / mf.sqrt();
+        assert!(d < bound, "tail KS distance {d} >= {bound}");
+        assert!(z.tail(true, &mut fallback) < -r);
+    }
+
+    /// Sample correlation of `a` and `b` (both known to have mean 0, variance 1).
+    fn correlation<'a>(pairs: impl Iterator<Item = (&'a f64, &'a f64)>) -> (f64, usize) {
+        let (mut sum, mut count) = (0.0, 0);
+        for (a, b) in pairs {
+            sum += a * b;
+            count += 1;
+        }
+        (sum / count as f64, count)
+    }
+
+    // For independent standard normals, the mean of x_t x_{t+k} over M pairs has
+    // standard deviation 1/sqrt(M); the bound is 5 of those. Lags 1..8 cover
+    // neighbouring streams and each stream against itself (lag 4, 8); 255, 256
+    // and 257 cross block boundaries. The squares test (x_t^2 - 1)(x_{t+1}^2 - 1),
+    // standard deviation sqrt(2 * 2 / M), catches dependence in magnitude alone.
+    #[test]
+    fn autocorrelations_are_near_zero() {
+        let xs = sample(2_718, N);
+        for lag in [1, 2, 3, 4, 5, 6, 7, 8, 255, 256, 257] {
+            let (rho, m) = correlation(xs.iter().zip(&xs[lag..]));
+            let bound = 5.0 / (m as f64).sqrt();
+            assert!(rho.abs() < bound, "lag {lag}: {rho} vs +-{bound}");
+        }
+        let sq: Vec<f64> = xs.iter().map(|x| x * x - 1.0).collect();
+        let (rho, m) = correlation(sq.iter().zip(&sq[1..]));
+        let bound = 5.0 * (4.0 / m as f64).sqrt();
+        assert!(rho.abs() < bound, "lag-1 of squares: {rho} vs +-{bound}");
+    }
+
+    // The streams are interleaved: position p of a block comes from stream p mod 4.
+    // Each pair of streams (j, k) is correlated at the same step and at j's next
+    // step, over N/4 steps; 5-sigma bound 5/sqrt(N/4).
+    #[test]
+    fn interleaved_streams_are_uncorrelated() {
+        let xs = sample(1_618, N);
+        let steps = N / LANES;
+        for j in 0..LANES {
+            for k in 0..LANES {
+                for ahead in [0usize, 1] {
+                    if j == k && ahead == 0 {
+                        continue;
+                    }
+                    let a = xs.iter().skip(j).step_by(LANES);
+                    let b = xs.iter().skip(k + ahead * LANES).step_by(LANES);
+                    let (rho, m) = correlation(a.zip(b));
+                    assert!(m >= steps - 1);
+                    let bound = 5.0 / (m as f64).sqrt();
+                    assert!(
+                        rho.abs() < bound,
+                        "streams {j},{k} (+{ahead} step): {rho} vs +-{bound}"
+                    );
+                }
+            }
+        }
     }
 }
