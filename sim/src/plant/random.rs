@@ -16,7 +16,7 @@
 //!
 //! Four xoshiro256++ streams (Blackman and Vigna; 256-bit state, period 2^256 - 1,
 //! passes BigCrush and PractRand; the `++` scrambler leaves no linear artefacts in
-//! the low bits, which matters because the layer index comes from them) are
+//! the low bits, which matters because the magnitude's low bits come from them) are
 //! stepped in lockstep in struct-of-arrays form, so the four state chains are
 //! independent and overlap in the CPU instead of waiting for each other. Stream 0
 //! is seeded exactly like `rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64`: its
@@ -35,10 +35,10 @@
 //! # Transform
 //!
 //! A 256-layer ziggurat of Marsaglia and Tsang (2000) for the unnormalised density
-//! f(x) = exp(-x^2/2), written for this module. Each raw 64-bit word gives a layer
-//! (bits 0..8), a sign (bit 8) and a uniform magnitude (bits 12..64: the 52-bit
+//! f(x) = exp(-x^2/2), written for this module. Each raw 64-bit word gives a sign
+//! (bit 63), a layer (bits 55..63) and a uniform magnitude (bits 0..52: the 52-bit
 //! integer k gives (k + 1/2) 2^-52, a grid symmetric about 1/2 that never hits 0
-//! or 1). About 98.8 % of draws are accepted by one multiply and one compare
+//! or 1). About 98.5 % of draws are accepted by one multiply and one compare
 //! against the layer's inner width. The rest go out of line: the exact wedge test
 //! against f for the upper layers, or Marsaglia's exact tail method (a = -ln(U1)/r,
 //! b = -ln(U2), accept when 2b > a^2) beyond r = 3.654... for the base layer; a
@@ -74,6 +74,9 @@ const LANES: usize = 4;
 
 /// Number of ziggurat layers (a power of two: the index is the low 8 bits).
 const LAYERS: usize = 256;
+
+/// The low 52 bits of a word: an f64 mantissa.
+const MANTISSA: u64 = (1 << 52) - 1;
 
 /// 2^-53: converts a 53-bit integer into a fraction of one.
 const TWO_POW_MINUS_53: f64 = 1.0 / (1u64 << 53) as f64;
@@ -205,11 +208,11 @@ struct Ziggurat {
     x: [f64; LAYERS + 1],
     /// Heights f(x[i]); `f[0]` = 0 (the base layer starts at the axis), `f[LAYERS]` = 1.
     f: [f64; LAYERS + 1],
-    /// The fast path's one lookup, by layer and sign bit (the low 9 bits of the
-    /// raw word): `[x[i], x[i+1]]` for layer `i`, and `[-x[i], x[i+1]]` at
-    /// `LAYERS + i`, so the width carries the candidate's sign and the acceptance
-    /// bound sits in the same 16 bytes.
-    fast: [[f64; 2]; 2 * LAYERS],
+    /// The fast path's lookups, by sign bit and layer (the top 9 bits of the raw
+    /// word): `signed_x[i] = x[i]` and `signed_x[LAYERS + i] = -x[i]`, so the width
+    /// carries the candidate's sign; `accept[i] = accept[LAYERS + i] = x[i+1]`.
+    signed_x: [f64; 2 * LAYERS],
+    accept: [f64; 2 * LAYERS],
     /// Per layer `i >= 1`, straight lines bracketing f over the wedge
     /// `x[i+1] <= |x| <= x[i]`, so most wedge tests need no `exp`.
     squeeze: [Squeeze; LAYERS],
@@ -290,10 +293,12 @@ impl Ziggurat {
             f[i] = density(x[i]);
         }
         f[LAYERS] = 1.0;
-        let mut fast = [[0.0; 2]; 2 * LAYERS];
+        let (mut signed_x, mut accept) = ([0.0; 2 * LAYERS], [0.0; 2 * LAYERS]);
         for i in 0..LAYERS {
-            fast[i] = [x[i], x[i + 1]];
-            fast[LAYERS + i] = [-x[i], x[i + 1]];
+            signed_x[i] = x[i];
+            signed_x[LAYERS + i] = -x[i];
+            accept[i] = x[i + 1];
+            accept[LAYERS + i] = x[i + 1];
         }
         let mut squeeze = [Squeeze::default(); LAYERS];
         for (i, sq) in squeeze.iter_mut().enumerate().skip(1) {
@@ -328,7 +333,8 @@ impl Ziggurat {
         Ziggurat {
             x,
             f,
-            fast,
+            signed_x,
+            accept,
             squeeze,
         }
     }
@@ -336,18 +342,19 @@ impl Ziggurat {
     /// Split a raw word into its layer, a candidate in (-x[layer], x[layer]), and
     /// the width under which the candidate is accepted at once.
     ///
-    /// Bits 0..8 pick the layer, bit 8 the sign, bits 12..64 the magnitude: the
+    /// Bit 63 is the sign, bits 55..63 the layer, bits 0..52 the magnitude: the
     /// 52-bit integer k gives the uniform (k + 1/2) 2^-52, a grid symmetric about
     /// 1/2 that never hits 0 or 1, computed exactly as (1 + k 2^-52) - (1 - 2^-53).
+    /// (Low and high bits are placed so one shift and two masks split the word.)
     #[inline(always)]
     fn candidate(&self, word: u64) -> (usize, f64, f64) {
-        let [signed_width, accept] = self.fast[(word as usize) & (2 * LAYERS - 1)];
-        let one_plus = f64::from_bits((word >> 12) | 0x3ff0_0000_0000_0000);
+        let sign_layer = (word >> 55) as usize;
+        let one_plus = f64::from_bits((word & MANTISSA) | 0x3ff0_0000_0000_0000);
         let uniform = one_plus - (1.0 - TWO_POW_MINUS_53);
         (
-            (word as usize) & (LAYERS - 1),
-            uniform * signed_width,
-            accept,
+            sign_layer & (LAYERS - 1),
+            uniform * self.signed_x[sign_layer],
+            self.accept[sign_layer],
         )
     }
 
@@ -567,6 +574,39 @@ mod tests {
         assert_eq!(source.fallback.next_u64(), reference.next_u64());
     }
 
+    // The stream is part of the plant's contract (recorded runs replay from their
+    // seed), so it is pinned: the exact bits of seed 0's deviates 0..4, 255, 256
+    // and 999 as this code produced them on x86-64. A change of algorithm, table
+    // or libm that moves any bit fails here. Deviates 0..4 were also re-derived
+    // independently (a short Python script: SplitMix64, xoshiro256++ with jumps,
+    // the table bisection with Python's own exp/log), which agrees to 1e-14;
+    // the last bits differ, as expected when the tables come from another exp/log.
+    #[test]
+    fn seed_zero_stream_is_pinned() {
+        let xs = sample(0, 1000);
+        let independent = [
+            0.589_180_527_258_218_1,
+            0.981_199_382_247_985_5,
+            0.355_530_735_512_696,
+            1.411_016_885_517_540_2,
+        ];
+        for (x, r) in xs.iter().zip(independent) {
+            assert!((x - r).abs() < 1e-14, "{x} vs independent {r}");
+        }
+        let pinned: [(usize, u64); 7] = [
+            (0, 0x3fe2_da91_1f00_7361),
+            (1, 0x3fef_65fc_3f33_893f),
+            (2, 0x3fd6_c103_fc6f_fda5),
+            (3, 0x3ff6_9386_7116_6d04),
+            (255, 0xbff2_0c3e_1ece_0d5b),
+            (256, 0xbfd5_5777_e9e6_efe6),
+            (999, 0x3ff5_6040_c4ef_aa7d),
+        ];
+        for (i, bits) in pinned {
+            assert_eq!(xs[i].to_bits(), bits, "deviate {i} = {}", xs[i]);
+        }
+    }
+
     #[test]
     fn same_seed_gives_the_same_stream() {
         assert_eq!(bits(&sample(42, 10_000)), bits(&sample(42, 10_000)));
@@ -650,13 +690,23 @@ mod tests {
     fn squeeze_lines_bracket_the_density_on_every_wedge() {
         let z = &*ZIGGURAT;
         let usable = z.squeeze.iter().filter(|sq| sq.usable).count();
-        assert_eq!(usable, LAYERS - 2, "all but the base and the straddling layer");
+        assert_eq!(
+            usable,
+            LAYERS - 2,
+            "all but the base and the straddling layer"
+        );
         for (i, sq) in z.squeeze.iter().enumerate().filter(|(_, sq)| sq.usable) {
             for step in 0..=64 {
                 let ax = z.x[i + 1] + (z.x[i] - z.x[i + 1]) * step as f64 / 64.0;
                 let f = density(ax);
-                assert!(sq.below.height(ax) - SQUEEZE_MARGIN < f, "layer {i} at {ax}");
-                assert!(f < sq.above.height(ax) + SQUEEZE_MARGIN, "layer {i} at {ax}");
+                assert!(
+                    sq.below.height(ax) - SQUEEZE_MARGIN < f,
+                    "layer {i} at {ax}"
+                );
+                assert!(
+                    f < sq.above.height(ax) + SQUEEZE_MARGIN,
+                    "layer {i} at {ax}"
+                );
             }
         }
     }
@@ -688,7 +738,10 @@ mod tests {
                 (c as f64 - expected).powi(2) / expected
             })
             .sum();
-        assert!(chi2 < 45.0 + 5.0 * 90f64.sqrt(), "chi-square {chi2} (45 dof)");
+        assert!(
+            chi2 < 45.0 + 5.0 * 90f64.sqrt(),
+            "chi-square {chi2} (45 dof)"
+        );
     }
 
     // Moments of N standard normal deviates about the known mean 0: the sample mean
