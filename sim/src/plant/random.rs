@@ -72,7 +72,7 @@ pub const BLOCK: usize = 256;
 /// Independent xoshiro256++ streams stepped in lockstep.
 const LANES: usize = 4;
 
-/// Number of ziggurat layers (a power of two: the index is the low 8 bits).
+/// Number of ziggurat layers (a power of two: the layer is 8 bits of the word).
 const LAYERS: usize = 256;
 
 /// The low 52 bits of a word: an f64 mantissa.
