@@ -894,11 +894,4 @@ mod tests {
         }
     }
 
-    /// Fill `out` with standard normal deviates (the same sequence as as many
-    /// calls of [`Noise::normal`]).
-    pub fn fill_normal(&mut self, out: &mut [f64]) {
-        for o in out {
-            *o = self.normal();
-        }
-    }
 }
