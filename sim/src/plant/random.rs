@@ -457,29 +457,38 @@ impl std::fmt::Debug for Block {
     }
 }
 
-/// Seeded Gaussian noise source: standard normal deviates whose sequence depends
-/// only on the seed (see the module doc for the generator and the contract).
+/// A generator of whole blocks of deviates.
+trait BlockSource {
+    fn block(&mut self, out: &mut [f64; BLOCK]);
+}
+
+impl BlockSource for Source {
+    fn block(&mut self, out: &mut [f64; BLOCK]) {
+        Source::block(self, out);
+    }
+}
+
+/// One block source behind a buffered block, so the sequence depends only on
+/// the source, never on how it is consumed.
 #[derive(Debug, Clone)]
-pub struct Noise {
-    source: Source,
+struct Buffered<S> {
+    source: S,
     block: Block,
     /// Index of the next unread deviate in `block`; [`BLOCK`] when it is used up.
     next: usize,
 }
 
-impl Noise {
-    /// A generator for `seed`.
-    pub fn new(seed: u64) -> Self {
-        Noise {
-            source: Source::new(seed),
+impl<S: BlockSource> Buffered<S> {
+    fn new(source: S) -> Self {
+        Buffered {
+            source,
             block: Block([0.0; BLOCK]),
             next: BLOCK,
         }
     }
 
-    /// One standard normal deviate.
     #[inline]
-    pub fn normal(&mut self) -> f64 {
+    fn one(&mut self) -> f64 {
         match self.block.0.get(self.next) {
             Some(&x) => {
                 self.next += 1;
@@ -497,9 +506,7 @@ impl Noise {
         self.block.0[0]
     }
 
-    /// Fill `out` with the next `out.len()` deviates: the same numbers as that many
-    /// calls of [`Noise::normal`], generated in bulk.
-    pub fn fill_normal(&mut self, out: &mut [f64]) {
+    fn fill(&mut self, out: &mut [f64]) {
         let buffered = &self.block.0[self.next..];
         let n = buffered.len().min(out.len());
         out[..n].copy_from_slice(&buffered[..n]);
@@ -516,6 +523,84 @@ impl Noise {
             rest.copy_from_slice(&self.block.0[..rest.len()]);
             self.next = rest.len();
         }
+    }
+}
+
+/// The white drive: [`LANES`] more xoshiro256++ streams, each 64-bit word giving
+/// two deviates uniform on `(-√3, √3)` (zero mean, unit variance) from its low and
+/// high 32 bits: `((h as i32) + ½) · √12 / 2³²` (a grid symmetric about 0).
+#[derive(Debug, Clone)]
+struct WhiteSource {
+    lanes: Lanes,
+}
+
+/// `√12 / 2³²`: a signed 32-bit integer (+ ½) to a unit-variance uniform.
+const WHITE_SCALE: f64 = 3.464_101_615_137_754_6 / 4_294_967_296.0;
+
+impl BlockSource for WhiteSource {
+    fn block(&mut self, out: &mut [f64; BLOCK]) {
+        let mut state = self.lanes.s;
+        let half = |h: u32| (f64::from(h as i32) + 0.5) * WHITE_SCALE;
+        for chunk in out.chunks_exact_mut(2 * LANES) {
+            Lanes::step(&mut state, |k, word| {
+                chunk[2 * k] = half(word as u32);
+                chunk[2 * k + 1] = half((word >> 32) as u32);
+            });
+        }
+        self.lanes.s = state;
+    }
+}
+
+/// Seeded noise source: standard normal deviates ([`Noise::normal`],
+/// [`Noise::fill_normal`]) and a unit-variance white drive for shaping filters
+/// ([`Noise::fill_white`]), two sequences that each depend only on the seed (see
+/// the module doc for the generators and the contract).
+#[derive(Debug, Clone)]
+pub struct Noise {
+    gauss: Buffered<Source>,
+    white: Buffered<WhiteSource>,
+}
+
+impl Noise {
+    /// A generator for `seed`.
+    pub fn new(seed: u64) -> Self {
+        let source = Source::new(seed);
+        // The white streams start one jump past the Gaussian fallback stream.
+        let mut stream = source.fallback.clone();
+        let mut streams = [const { Xoshiro256pp([0; 4]) }; LANES];
+        for slot in &mut streams {
+            stream.jump();
+            *slot = stream.clone();
+        }
+        Noise {
+            gauss: Buffered::new(source),
+            white: Buffered::new(WhiteSource {
+                lanes: Lanes::from_streams(&streams),
+            }),
+        }
+    }
+
+    /// One standard normal deviate.
+    #[inline]
+    pub fn normal(&mut self) -> f64 {
+        self.gauss.one()
+    }
+
+    /// Fill `out` with the next `out.len()` deviates: the same numbers as that many
+    /// calls of [`Noise::normal`], generated in bulk.
+    pub fn fill_normal(&mut self, out: &mut [f64]) {
+        self.gauss.fill(out);
+    }
+
+    /// Fill `out` with the next `out.len()` deviates of the white drive: zero
+    /// mean, unit variance, uniform on `(-√3, √3)`, independent of each other and
+    /// of the Gaussian sequence. For inputs of shaping filters only: the spectrum
+    /// of a filtered white sequence depends only on its variance, and its output is
+    /// Gaussian by the central limit theorem when the filter averages over many
+    /// samples (see `plant::jitter`). Cheaper than a Gaussian deviate: two per
+    /// generator word and no transform.
+    pub fn fill_white(&mut self, out: &mut [f64]) {
+        self.white.fill(out);
     }
 }
 
@@ -894,4 +979,68 @@ mod tests {
         }
     }
 
+    fn white(seed: u64, n: usize) -> Vec<f64> {
+        let mut out = vec![0.0; n];
+        Noise::new(seed).fill_white(&mut out);
+        out
+    }
+
+    #[test]
+    fn white_drive_is_deterministic_and_consumption_independent() {
+        let all = white(5, 3 * BLOCK + 17);
+        assert_eq!(bits(&all), bits(&white(5, 3 * BLOCK + 17)));
+        assert_ne!(bits(&all[..64]), bits(&white(6, 64)));
+        // Any split into calls, interleaved with Gaussian draws, gives the same stream.
+        let mut noise = Noise::new(5);
+        let mut got = Vec::new();
+        for len in [1, 7, BLOCK - 8, 2 * BLOCK + 3, 14] {
+            let mut part = vec![0.0; len];
+            noise.fill_white(&mut part);
+            got.extend(part);
+            noise.normal();
+        }
+        assert_eq!(bits(&got), bits(&all));
+    }
+
+    #[test]
+    fn white_drive_is_uniform_with_unit_variance() {
+        let xs = white(21, N);
+        let n = N as f64;
+        let lim = 3f64.sqrt();
+        assert!(xs.iter().all(|x| x.abs() < lim));
+        // Uniform on (-√3, √3): mean 0 (σ_mean = 1/√n), variance 1 (σ = √(0.8/n)).
+        let mean = xs.iter().sum::<f64>() / n;
+        let var = xs.iter().map(|x| x * x).sum::<f64>() / n;
+        assert!(mean.abs() < 5.0 / n.sqrt(), "mean {mean}");
+        assert!((var - 1.0).abs() < 5.0 * (0.8 / n).sqrt(), "variance {var}");
+        // Kolmogorov–Smirnov against the uniform CDF; 1.95/√n is the 0.001 level.
+        let mut sorted = xs.clone();
+        sorted.sort_by(f64::total_cmp);
+        let d = sorted
+            .iter()
+            .enumerate()
+            .map(|(i, x)| {
+                let cdf = (x + lim) / (2.0 * lim);
+                (cdf - i as f64 / n).abs().max((cdf - (i + 1) as f64 / n).abs())
+            })
+            .fold(0.0, f64::max);
+        assert!(d < 1.95 / n.sqrt(), "KS distance {d}");
+    }
+
+    #[test]
+    fn white_drive_is_uncorrelated_in_time_and_with_the_gaussians() {
+        let mut noise = Noise::new(8);
+        let mut w = vec![0.0; N / 4];
+        let mut g = vec![0.0; N / 4];
+        noise.fill_white(&mut w);
+        noise.fill_normal(&mut g);
+        let bound = |m: usize| 5.0 / (m as f64).sqrt();
+        // Neighbours share a generator word (lag 1) or a lane step (lags up to 8).
+        for lag in 1..=9 {
+            let (rho, m) = correlation(w.iter().zip(&w[lag..]));
+            assert!(rho.abs() < bound(m), "white lag {lag}: {rho}");
+        }
+        let (rho, m) = correlation(w.iter().zip(&g));
+        assert!(rho.abs() < bound(m), "white vs Gaussian: {rho}");
+    }
 }
