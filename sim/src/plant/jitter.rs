@@ -1,8 +1,8 @@
 //! Input beam jitter: the motion of the beam at the reference plane that the loop
 //! must suppress, built from named spectral components, one set per DOF.
 //!
-//! Each component is white Gaussian noise shaped by an exactly discretised filter
-//! whose analog amplitude spectral density (ASD) is:
+//! Each component is white noise shaped by an exactly discretised filter whose
+//! analog amplitude spectral density (ASD) is:
 //! - **thermal drift**: `drift_asd · f_ref / √(f² + f_c²)` (a random walk with a
 //!   very low corner `f_c`: 1/f above it);
 //! - **air flux**: `air_asd / (1 + (f/f_air)²)` (flat below the corner, 1/f²
@@ -14,6 +14,19 @@
 //! Components are independent, so the total power spectral density is the sum of
 //! their squares ([`DofJitterSpec::asd`]). White noise of one-sided ASD `a`
 //! sampled at `fs` has standard deviation `a √(fs/2)`.
+//!
+//! The floor, seen as it is, is Gaussian. The three shaped components are driven
+//! by the cheaper unit-variance white drive of [`Noise::fill_white`] (uniform, not
+//! Gaussian). That changes nothing in their spectra, which depend only on the
+//! input variance, and their outputs are still Gaussian: each is a weighted sum
+//! `Σ hₖ uₖ` over the filter's memory, whose excess kurtosis is the input's
+//! (−1.2) times `Σ hₖ⁴ / (Σ hₖ²)²` ([`Jitter::max_excess_kurtosis`]). For the
+//! virgo-lab bench the largest is −0.006 (the 312 Hz, Q = 30 mount resonance,
+//! which rings for ~300 samples; the drift and air average over ~10⁴–10⁸); telling
+//! that from a Gaussian takes a kurtosis measured to ±0.002, i.e. ~10⁷
+//! independent samples: about a week of data in that resonance's 10 Hz band. The
+//! tests check the prediction on a short filter where it is large, and the bound
+//! for the bench.
 
 use super::JitterSpecs;
 use super::lti::{Discrete1, Discrete2};
@@ -76,9 +89,9 @@ impl DofJitterSpec {
 /// packets of four band-passes stepped together, so the compiler turns each
 /// update into a few vector operations. Each filter takes its deviate unscaled:
 /// the noise level σ is folded into its input coefficient. One step takes every
-/// deviate it needs at once ([`Jitter::step_with`]): `drift[4], air[4], floor[4]`,
-/// then one per resonance in the order of the specs ([`Jitter::deviates`] in
-/// all).
+/// deviate it needs at once ([`Jitter::step_with`]): four Gaussian ones for the
+/// floors, and [`Jitter::drive_deviates`] of the white drive: `drift[4], air[4]`,
+/// then one per resonance in the order of the specs.
 #[derive(Debug, Clone)]
 pub struct Jitter {
     drift: Lags,
@@ -210,43 +223,103 @@ impl Jitter {
             ],
             floor_sigma: dofs.map(|s| sigma(s.floor_asd)),
             outputs: vec![0.0; 4 * resonances.len()],
-            scratch: vec![0.0; WHITE_DEVIATES + count],
+            scratch: vec![0.0; SHAPED_DEVIATES + count],
             resonances,
             resonance_count: count,
             dof_lanes,
         }
     }
 
-    /// Standard normal deviates one step consumes.
-    pub fn deviates(&self) -> usize {
-        WHITE_DEVIATES + self.resonance_count
+    /// The largest excess kurtosis (in magnitude) of the three shaped components'
+    /// outputs under the uniform white drive: `1.2 · Σ hₖ⁴ / (Σ hₖ²)²` for the
+    /// impulse response `h` of each filter (0 for a Gaussian; the drive itself has
+    /// 1.2). Zero-level components count too: their shape is what matters.
+    pub fn max_excess_kurtosis(&self) -> f64 {
+        /// `Σ h⁴ / (Σ h²)²` of an impulse response, summed until it has decayed
+        /// (256 samples in a row below 1e-9 of its peak: a zero crossing of a
+        /// ringing response is never that long; an unused lane stays at 0).
+        fn ratio(mut h: impl FnMut() -> f64) -> f64 {
+            let (mut s2, mut s4, mut peak, mut quiet) = (0.0f64, 0.0f64, 0.0f64, 0);
+            for _ in 0..50_000_000u64 {
+                let v = h();
+                peak = peak.max(v.abs());
+                s2 += v * v;
+                s4 += v.powi(4);
+                quiet = if v.abs() <= 1e-9 * peak { quiet + 1 } else { 0 };
+                if quiet == 256 {
+                    break;
+                }
+            }
+            if s2 == 0.0 { 0.0 } else { s4 / (s2 * s2) }
+        }
+        let mut worst = 0.0f64;
+        for d in 0..4 {
+            // Drift, a first-order lag y ← a y + b u: hₖ = b aᵏ, so the ratio is
+            // (1 − a²)²/(1 − a⁴) = (1 − a²)/(1 + a²) (its memory is too long to sum).
+            let a = self.drift.a[d];
+            worst = worst.max((1.0 - a * a) / (1.0 + a * a));
+            // Air, two lags in cascade.
+            let (a0, a1) = (self.air[0].a[d], self.air[1].a[d]);
+            let (mut x0, mut x1, mut first) = (0.0, 0.0, true);
+            worst = worst.max(ratio(|| {
+                x0 = a0 * x0 + if first { 1.0 } else { 0.0 };
+                first = false;
+                x1 = a1 * x1 + x0;
+                x1
+            }));
+        }
+        for p in &self.resonances {
+            for lane in 0..4 {
+                let mut q = *p;
+                q.state = [[0.0; 4]; 2];
+                let mut z = [0.0; 4];
+                z[lane] = 1.0;
+                worst = worst.max(ratio(|| {
+                    let y = q.step(&z)[lane];
+                    z = [0.0; 4];
+                    y
+                }));
+            }
+        }
+        1.2 * worst
+    }
+
+    /// White-drive deviates one step consumes (drift, air, resonances).
+    pub fn drive_deviates(&self) -> usize {
+        SHAPED_DEVIATES + self.resonance_count
     }
 
     /// Advance one sample and return the jitter of `[x, y, θy, θx]`, SI.
     pub fn step(&mut self, noise: &mut Noise) -> [f64; 4] {
-        let mut z = std::mem::take(&mut self.scratch);
-        noise.fill_normal(&mut z);
-        let y = self.step_with(&z);
-        self.scratch = z;
+        let mut floor = [0.0; 4];
+        noise.fill_normal(&mut floor);
+        let mut drive = std::mem::take(&mut self.scratch);
+        noise.fill_white(&mut drive);
+        let y = self.step_with(&floor, &drive);
+        self.scratch = drive;
         y
     }
 
-    /// Advance one sample driven by the standard normal deviates `z`
-    /// (`z.len()` = [`Jitter::deviates`], laid out as the type's doc says) and
-    /// return the jitter of `[x, y, θy, θx]`, SI.
+    /// Advance one sample with standard normal deviates `floor` for the four
+    /// floors and white-drive deviates `drive` (`drive.len()` =
+    /// [`Jitter::drive_deviates`], laid out as the type's doc says), and return
+    /// the jitter of `[x, y, θy, θx]`, SI.
     #[inline]
-    pub fn step_with(&mut self, z: &[f64]) -> [f64; 4] {
-        assert_eq!(z.len(), self.deviates(), "one deviate per jitter source");
-        let (white, bands) = z.split_at(WHITE_DEVIATES);
+    pub fn step_with(&mut self, floor: &[f64; 4], drive: &[f64]) -> [f64; 4] {
+        assert_eq!(
+            drive.len(),
+            self.drive_deviates(),
+            "one deviate per shaped jitter source"
+        );
+        let (shaped, bands) = drive.split_at(SHAPED_DEVIATES);
         let four = |at: usize| -> &[f64; 4] {
-            white[at..at + 4]
+            shaped[at..at + 4]
                 .try_into()
-                .expect("twelve white deviates")
+                .expect("eight drift and air deviates")
         };
         let drift = self.drift.step(four(0));
         let a0 = self.air[0].step(four(4));
         let air = self.air[1].step(&a0);
-        let floor = four(8);
         let mut total: [f64; 4] =
             std::array::from_fn(|d| drift[d] + air[d] + self.floor_sigma[d] * floor[d]);
         for (j, (p, out)) in self
@@ -271,8 +344,8 @@ impl Jitter {
     }
 }
 
-/// Deviates of the drift, air and floor of the four DOFs.
-const WHITE_DEVIATES: usize = 12;
+/// White-drive deviates of the drift and air of the four DOFs.
+const SHAPED_DEVIATES: usize = 8;
 
 #[cfg(test)]
 mod tests {
@@ -395,6 +468,49 @@ mod tests {
             1e-14 * 50.0 * std::f64::consts::PI / 4.0,
         ];
         assert_near(v, want, 0.06);
+    }
+
+    /// Sample excess kurtosis of each DOF.
+    fn excess_kurtosis(specs: &JitterSpecs, dt: f64, n: usize, seed: u64) -> [f64; 4] {
+        let mut g = Jitter::new(specs, dt);
+        let mut noise = Noise::new(seed);
+        for _ in 0..n / 10 {
+            g.step(&mut noise);
+        }
+        let xs: Vec<[f64; 4]> = (0..n).map(|_| g.step(&mut noise)).collect();
+        std::array::from_fn(|d| {
+            let mean = xs.iter().map(|x| x[d]).sum::<f64>() / n as f64;
+            let m2 = xs.iter().map(|x| (x[d] - mean).powi(2)).sum::<f64>() / n as f64;
+            let m4 = xs.iter().map(|x| (x[d] - mean).powi(4)).sum::<f64>() / n as f64;
+            m4 / (m2 * m2) - 3.0
+        })
+    }
+
+    #[test]
+    fn the_kurtosis_bound_predicts_a_short_filter_and_the_benches_are_gaussian() {
+        // A broad band-pass with a short memory keeps some of the uniform drive's
+        // flatness: the predicted excess kurtosis is visible, and measured.
+        let spec = only(|s| {
+            s.resonances = vec![Resonance {
+                f_hz: 2500.0,
+                q: 0.5,
+                peak_asd: 1e-9,
+            }]
+        });
+        let specs = uniform(spec);
+        let dt = 1e-4;
+        let predicted = -Jitter::new(&specs, dt).max_excess_kurtosis();
+        assert!(predicted < -0.15, "{predicted}");
+        for k in excess_kurtosis(&specs, dt, 100_000, 9) {
+            // σ of the sample kurtosis ≈ √(24/n) ≈ 0.015 for near-Gaussian data,
+            // a little more for this slightly correlated one.
+            assert!((k - predicted).abs() < 0.07, "{k} vs {predicted}");
+        }
+        // The bench's filters average over hundreds of samples and more.
+        let bench = crate::bench::Bench::virgo_lab();
+        let plant = bench.plant.expect("the virgo-lab bench has a plant");
+        let k = Jitter::new(&plant.jitter, 1.0 / plant.rate_hz).max_excess_kurtosis();
+        assert!(k < 1e-2, "{k}");
     }
 
     #[test]

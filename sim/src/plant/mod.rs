@@ -262,9 +262,11 @@ pub struct Plant {
     qpd_channels: Channels,
     psd_channels: Channels,
     noise: Noise,
-    /// The standard normal deviates of one sample, drawn together: jitter of the
-    /// four DOFs in order, then the NF, FF and PSD channels.
-    deviates: Vec<f64>,
+    /// The standard normal deviates of one sample, drawn together: the four
+    /// jitter floors, then the NF, FF and PSD channels.
+    gauss: [f64; GAUSS_DEVIATES],
+    /// The white drive of the shaped jitter components of one sample.
+    drive: Vec<f64>,
     jitter: Jitter,
     piezos: Piezos,
     stage: Stage,
@@ -282,7 +284,7 @@ impl Plant {
             .ok_or_else(|| NoPlant(bench.name.clone()))?;
         let dt_s = 1.0 / config.rate_hz;
         let jitter = Jitter::new(&config.jitter, dt_s);
-        let deviates = jitter.deviates() + READOUT_DEVIATES;
+        let drive = vec![0.0; jitter.drive_deviates()];
         Ok(Plant {
             qpd: bench.qpd,
             nf: PathOptics::new(bench, &bench.nf),
@@ -291,7 +293,8 @@ impl Plant {
             qpd_channels: config.qpd_front_end.channels(config.rate_hz),
             psd_channels: config.psd_front_end.channels(config.rate_hz),
             noise: Noise::new(seed),
-            deviates: vec![0.0; deviates],
+            gauss: [0.0; GAUSS_DEVIATES],
+            drive,
             jitter,
             piezos: Piezos::new(
                 [config.pzt1.x, config.pzt1.y, config.pzt2.x, config.pzt2.y],
@@ -349,9 +352,9 @@ impl Plant {
     /// kept as [`Plant::last`]).
     pub fn step(&mut self, volts: PiezoVolts) -> &PlantSample {
         let tilt = self.piezos.step(volts);
-        self.noise.fill_normal(&mut self.deviates);
-        let (jitter_z, readout_z) = self.deviates.split_at(self.jitter.deviates());
-        let jit = self.jitter.step_with(jitter_z);
+        self.noise.fill_normal(&mut self.gauss);
+        self.noise.fill_white(&mut self.drive);
+        let jit = self.jitter.step_with(first_four(&self.gauss, 0), &self.drive);
         self.stage.advance(self.dt_s);
 
         let jitter = BeamState {
@@ -371,19 +374,17 @@ impl Plant {
             theta_x_rad: jitter.theta_x_rad + atx + off.theta_x_rad,
         };
 
-        let readout_z: &[f64; READOUT_DEVIATES] = readout_z
-            .try_into()
-            .expect("the deviate buffer ends with the readout's");
+        let z = &self.gauss;
         let pf = self.faults.qpd_power_factor;
         let nf_v = self.qpd_channels.volts(
             self.qpd.signals(self.nf.spot(&beam)).segments,
             pf,
-            first_four(readout_z, 0),
+            first_four(z, 4),
         );
         let ff_v = self.qpd_channels.volts(
             self.qpd.signals(self.ff.spot(&beam)).segments,
             pf,
-            first_four(readout_z, 4),
+            first_four(z, 8),
         );
         let (u, v) =
             self.config
@@ -392,7 +393,7 @@ impl Plant {
         let psd_v = self.psd_channels.volts(
             self.config.psd.fractions(u, v),
             1.0,
-            first_four(readout_z, 8),
+            first_four(z, 12),
         );
 
         self.index += 1;
@@ -408,11 +409,12 @@ impl Plant {
     }
 }
 
-/// Deviates of the readout per sample: four NF, four FF and four PSD channels.
-const READOUT_DEVIATES: usize = 12;
+/// Gaussian deviates per sample: four jitter floors, then four NF, four FF and
+/// four PSD channels.
+const GAUSS_DEVIATES: usize = 16;
 
-/// The four deviates of one readout starting at `at`.
+/// The four deviates starting at `at`.
 #[inline]
-fn first_four(z: &[f64; READOUT_DEVIATES], at: usize) -> &[f64; 4] {
+fn first_four(z: &[f64; GAUSS_DEVIATES], at: usize) -> &[f64; 4] {
     z[at..at + 4].try_into().expect("four deviates per readout")
 }
