@@ -23,8 +23,18 @@
 //!   is what a readout computes. The light lost in the gap is lost from the sum
 //!   too, so the slope is *higher* than the gap-less one and keeps growing as the
 //!   spot shrinks towards the gap (while the sum itself collapses).
+//!
+//! The plant evaluates this at every sample, so the error functions come from
+//! the table of [`super::erf`] (≤ 1.5 ulp + 4e-18 of the exact values, branch-free)
+//! rather than `libm`; each interval is a difference of two `erfc` when it lies
+//! on one side of the spot centre (so tails keep absolute accuracy) and a sum of
+//! two `erf` when it contains it. Every segment fraction agrees with the same
+//! formulas on `libm` to ≤ 3e-16 absolute, about two ulps of values near 1, and
+//! far better for small values (tested below).
 
 use std::f64::consts::PI;
+
+use super::erf::{ErfTable, NODES_PER_UNIT, ZERO_TAIL_STEPS};
 
 /// How a difference signal is normalised.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -115,33 +125,36 @@ pub struct Qpd {
     pub half_gap_m: f64,
 }
 
-/// Beyond this argument `erfc` is below 2.2e-17, under one rounding step of any
-/// segment fraction that matters (fractions near ½ have an ulp of 5.6e-17), so it
-/// is taken as zero; this skips the far edges of the detector for typical spots.
-const ERFC_NEGLIGIBLE: f64 = 6.0;
-
-/// `erfc(t)` to an absolute accuracy of 2.2e-17.
-fn erfc_abs(t: f64) -> f64 {
-    if t >= ERFC_NEGLIGIBLE {
-        0.0
+/// Fraction of a unit 1-D Gaussian in `[u1, u2]` (`u1 < u2`) from the scaled
+/// ends `t1 = √2(u1 - c)/w`, `t2 = √2(u2 - c)/w` and `(erf, erfc)` at `|t1|`,
+/// `|t2|`. An interval on one side of the centre is a difference of two `erfc`
+/// (no cancellation in the tails: absolute accuracy ~1e-16 even when both ends
+/// are far out), one that contains the centre a sum of two `erf`.
+#[inline(always)]
+fn interval_fraction_from(t1: f64, t2: f64, end1: (f64, f64), end2: (f64, f64)) -> f64 {
+    let ((erf1, erfc1), (erf2, erfc2)) = (end1, end2);
+    if t1 >= 0.0 {
+        0.5 * (erfc1 - erfc2)
+    } else if t2 <= 0.0 {
+        0.5 * (erfc2 - erfc1)
     } else {
-        libm::erfc(t)
+        0.5 * (erf1 + erf2)
     }
 }
 
 /// Fraction of a unit 1-D Gaussian of radius `w` centred at `c` that falls in
-/// `[u1, u2]`, evaluated without cancellation in the tails (absolute accuracy
-/// better than 1e-16).
+/// `[u1, u2]` (absolute accuracy better than 2e-16). For the slow paths (slopes,
+/// ranges); [`Qpd::signals`] uses the same formulas, inlined.
 fn interval_fraction(u1: f64, u2: f64, c: f64, w: f64) -> f64 {
+    let erf = ErfTable::get();
     let k = std::f64::consts::SQRT_2 / w;
     let (t1, t2) = (k * (u1 - c), k * (u2 - c));
-    if t1 >= 0.0 {
-        0.5 * (erfc_abs(t1) - erfc_abs(t2))
-    } else if t2 <= 0.0 {
-        0.5 * (erfc_abs(-t2) - erfc_abs(-t1))
-    } else {
-        0.5 * (libm::erf(t2) - libm::erf(t1))
-    }
+    interval_fraction_from(
+        t1,
+        t2,
+        erf.erf_erfc_nonneg(t1.abs()),
+        erf.erf_erfc_nonneg(t2.abs()),
+    )
 }
 
 /// The gap-less, small-offset slope `2√(2/π)/w` of a normalised difference, 1/m.
@@ -151,19 +164,56 @@ pub fn gapless_slope_per_m(w_m: f64) -> f64 {
 
 impl Qpd {
     /// Fractions of a 1-D Gaussian on the `+` segment (`b..a`) and on the `-`
-    /// segment (`-a..-b`).
-    fn axis_fractions(&self, centre_m: f64, w_m: f64) -> (f64, f64) {
+    /// segment (`-a..-b`). The usual case, a spot well inside the detector, has
+    /// both outer edges past the table's cutoff (`erf = 1`, `erfc = 0` exactly
+    /// there), so it needs only the two inner edges: two independent table
+    /// evaluations (one predictable branch). The result is bit for bit that of
+    /// the general formula below it, which evaluates all four edges.
+    #[inline(always)]
+    fn axis_fractions(&self, erf: ErfTable, centre_m: f64, w_m: f64) -> (f64, f64) {
         let (a, b) = (self.half_size_m, self.half_gap_m);
+        // Scaled ends in units of the table's node spacing (√2/w times a power
+        // of two: the same bits as scaling √2(u - c)/w afterwards): inner and
+        // outer edge of `+`, outer and inner edge of `-`.
+        let k = (std::f64::consts::SQRT_2 * NODES_PER_UNIT) / w_m;
+        let (t0, t1) = (k * (b - centre_m), k * (a - centre_m));
+        let (t2, t3) = (k * (-a - centre_m), k * (-b - centre_m));
+        // Both outer edges where the table gives exactly (1, 0):
+        // min(t1, -t2) = k(a - |c|), exactly.
+        if k * (a - centre_m.abs()) >= ZERO_TAIL_STEPS {
+            let (erf0, erfc0) = erf.erf_erfc_steps(t0.abs());
+            let (erf3, erfc3) = erf.erf_erfc_steps(t3.abs());
+            // `interval_fraction_from` with (erf, erfc) = (1, 0) at the outer
+            // edges; `[t0, t1]` cannot lie left of the centre, nor `[t2, t3]`
+            // right of it.
+            let plus = if t0 >= 0.0 {
+                0.5 * (erfc0 - 0.0)
+            } else {
+                0.5 * (erf0 + 1.0)
+            };
+            let minus = if t3 <= 0.0 {
+                0.5 * (erfc3 - 0.0)
+            } else {
+                0.5 * (1.0 + erf3)
+            };
+            return (plus, minus);
+        }
+        let e0 = erf.erf_erfc_steps(t0.abs());
+        let e1 = erf.erf_erfc_steps(t1.abs());
+        let e2 = erf.erf_erfc_steps(t2.abs());
+        let e3 = erf.erf_erfc_steps(t3.abs());
         (
-            interval_fraction(b, a, centre_m, w_m),
-            interval_fraction(-a, -b, centre_m, w_m),
+            interval_fraction_from(t0, t1, e0, e1),
+            interval_fraction_from(t2, t3, e2, e3),
         )
     }
 
     /// The four segment signals for a spot.
+    #[inline]
     pub fn signals(&self, spot: Spot) -> QpdSignals {
-        let (xp, xm) = self.axis_fractions(spot.x_m, spot.wx_m);
-        let (yp, ym) = self.axis_fractions(spot.y_m, spot.wy_m);
+        let erf = ErfTable::get();
+        let (xp, xm) = self.axis_fractions(erf, spot.x_m, spot.wx_m);
+        let (yp, ym) = self.axis_fractions(erf, spot.y_m, spot.wy_m);
         QpdSignals {
             segments: [xp * yp, xp * ym, xm * ym, xm * yp],
         }
@@ -276,6 +326,7 @@ impl Qpd {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
 
     const EOS: Qpd = Qpd {
         half_size_m: 3.9e-3,
@@ -316,6 +367,121 @@ mod tests {
         for norm in [Normalisation::IncidentPower, Normalisation::MeasuredSum] {
             let s = ideal.slope_per_m(1e-3, 1e-3, norm);
             assert!((s - gapless_slope_per_m(1e-3)).abs() < 1e-9);
+        }
+    }
+
+    /// The reference: the quadrant response as computed before the table, on
+    /// `libm`, skipping `erfc` beyond 6 (below 2.2e-17 there).
+    fn reference_signals(q: Qpd, s: Spot) -> [f64; 4] {
+        let erfc_abs = |t: f64| if t >= 6.0 { 0.0 } else { libm::erfc(t) };
+        let fraction = |u1: f64, u2: f64, c: f64, w: f64| {
+            let k = std::f64::consts::SQRT_2 / w;
+            let (t1, t2) = (k * (u1 - c), k * (u2 - c));
+            if t1 >= 0.0 {
+                0.5 * (erfc_abs(t1) - erfc_abs(t2))
+            } else if t2 <= 0.0 {
+                0.5 * (erfc_abs(-t2) - erfc_abs(-t1))
+            } else {
+                0.5 * (libm::erf(t2) - libm::erf(t1))
+            }
+        };
+        let (a, b) = (q.half_size_m, q.half_gap_m);
+        let (xp, xm) = (
+            fraction(b, a, s.x_m, s.wx_m),
+            fraction(-a, -b, s.x_m, s.wx_m),
+        );
+        let (yp, ym) = (
+            fraction(b, a, s.y_m, s.wy_m),
+            fraction(-a, -b, s.y_m, s.wy_m),
+        );
+        [xp * yp, xp * ym, xm * ym, xm * yp]
+    }
+
+    #[test]
+    fn signals_agree_with_the_libm_reference_on_every_segment() {
+        // Positions from the centre through the gap and the edges to far off
+        // the detector, radii from a fifth of the gap to twice the detector.
+        let (a, b) = (EOS.half_size_m, EOS.half_gap_m);
+        let mut positions = vec![0.0, 1e-9, b, a, 1.5 * a, 5.0 * a, 0.999 * b, 1.001 * a];
+        positions.extend((0..=40).map(|i| 1.6 * a * i as f64 / 40.0));
+        positions.extend((-10..=10).map(|i| a + i as f64 * 20e-6));
+        positions.extend((-10..=10).map(|i| b + i as f64 * 7e-6));
+        let positions: Vec<f64> = positions.iter().flat_map(|&p| [p, -p]).collect();
+        let radii = [
+            20e-6, 70e-6, 150e-6, 352e-6, 692e-6, 800e-6, 1.5e-3, 4e-3, 8e-3,
+        ];
+        let mut worst = 0.0f64;
+        let mut cases = 0;
+        for (i, &x) in positions.iter().enumerate() {
+            // y from the same list, shifted, so that every position meets
+            // several others without the full square.
+            for &y in positions.iter().skip(i % 7).step_by(7) {
+                for (j, &wx) in radii.iter().enumerate() {
+                    let wy = radii[(j + i) % radii.len()];
+                    let spot = Spot {
+                        x_m: x,
+                        y_m: y,
+                        wx_m: wx,
+                        wy_m: wy,
+                    };
+                    let fast = EOS.signals(spot).segments;
+                    let reference = reference_signals(EOS, spot);
+                    for (f, r) in fast.iter().zip(reference) {
+                        let d = (f - r).abs();
+                        assert!(d <= 3e-16, "{spot:?}: {fast:?} vs {reference:?}");
+                        worst = worst.max(d);
+                    }
+                    cases += 1;
+                }
+            }
+        }
+        assert!(cases > 5000, "{cases} cases");
+        // Both are within one or two ulps of the truth per fraction, and a
+        // segment is a product of two fractions: near 1 (ulp 1.1e-16) they can
+        // differ by two ulps (the worst here is 2.2e-16, a spot centred on a
+        // segment, where 0.5·(1 + erf) of each carries erf's last-bit error).
+        assert!(worst > 0.0, "worst {worst:e}");
+    }
+
+    #[test]
+    fn tiny_fractions_keep_absolute_accuracy_far_off_the_detector() {
+        // A spot 5 radii beyond the outer edge: the light on the detector is a
+        // difference of two small erfc, not of two numbers near 1.
+        let w = 500e-6;
+        let x = EOS.half_size_m + 5.0 * w / std::f64::consts::SQRT_2;
+        let spot = Spot::round(x, 0.0, w);
+        let fast = EOS.signals(spot).segments;
+        let reference = reference_signals(EOS, spot);
+        assert!(fast[0] > 0.0 && fast[0] < 1e-11);
+        for (f, r) in fast.iter().zip(reference) {
+            assert!(
+                (f - r).abs() <= 1e-14 * r.abs().max(1e-300),
+                "{f:e} vs {r:e}"
+            );
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+
+        #[test]
+        fn segments_are_fractions_and_the_horizontal_signal_is_odd(
+            x in -8e-3f64..8e-3,
+            y in -8e-3f64..8e-3,
+            wx in 10e-6f64..10e-3,
+            wy in 10e-6f64..10e-3,
+        ) {
+            let spot = Spot { x_m: x, y_m: y, wx_m: wx, wy_m: wy };
+            let s = EOS.signals(spot);
+            for v in s.segments {
+                prop_assert!((0.0..=1.0).contains(&v), "{:?}", s.segments);
+            }
+            // The four fractions cannot hold more than all the light; their sum
+            // is rounded, so allow it one ulp above 1.
+            prop_assert!(s.sum() <= 1.0 + f64::EPSILON, "sum {}", s.sum());
+            let mirrored = EOS.signals(Spot { x_m: -x, ..spot });
+            prop_assert_eq!(mirrored.horizontal(), -s.horizontal());
+            prop_assert_eq!(mirrored.vertical(), s.vertical());
         }
     }
 }

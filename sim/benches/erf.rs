@@ -1,0 +1,137 @@
+//! Cost of one exact quadrant response (`Qpd::signals`, one spot) with the
+//! table-driven error function, against its peer measured in the same run: the
+//! same four-interval computation with `libm::erf`/`libm::erfc` (the model before
+//! the table, written out below). Two workloads: the plant's (two spots near the
+//! centre, as in `plant_throughput`) and a sweep over the whole detector (spots
+//! near the edges and far off it, small and large radii: every branch).
+//!
+//! Reproduce: `cargo bench -p bpc-sim --bench erf`
+
+use std::hint::black_box;
+use std::time::Instant;
+
+use bpc_sim::bench::Bench;
+use bpc_sim::optics::qpd::{Qpd, QpdSignals, Spot};
+
+/// The peer: the quadrant response as it was computed with `libm`, skipping
+/// `erfc` beyond 6 (where it is below 2.2e-17).
+mod peer {
+    use super::{Qpd, QpdSignals, Spot};
+
+    fn erfc_abs(t: f64) -> f64 {
+        if t >= 6.0 { 0.0 } else { libm::erfc(t) }
+    }
+
+    fn interval_fraction(u1: f64, u2: f64, c: f64, w: f64) -> f64 {
+        let k = std::f64::consts::SQRT_2 / w;
+        let (t1, t2) = (k * (u1 - c), k * (u2 - c));
+        if t1 >= 0.0 {
+            0.5 * (erfc_abs(t1) - erfc_abs(t2))
+        } else if t2 <= 0.0 {
+            0.5 * (erfc_abs(-t2) - erfc_abs(-t1))
+        } else {
+            0.5 * (libm::erf(t2) - libm::erf(t1))
+        }
+    }
+
+    pub fn signals(q: &Qpd, s: Spot) -> QpdSignals {
+        let (a, b) = (q.half_size_m, q.half_gap_m);
+        let (xp, xm) = (
+            interval_fraction(b, a, s.x_m, s.wx_m),
+            interval_fraction(-a, -b, s.x_m, s.wx_m),
+        );
+        let (yp, ym) = (
+            interval_fraction(b, a, s.y_m, s.wy_m),
+            interval_fraction(-a, -b, s.y_m, s.wy_m),
+        );
+        QpdSignals {
+            segments: [xp * yp, xp * ym, xm * ym, xm * yp],
+        }
+    }
+}
+
+/// Seconds for one pass of all of `spots` through `f`, `rounds` times.
+fn run(spots: &[Spot], rounds: usize, f: &impl Fn(Spot) -> QpdSignals) -> f64 {
+    let t = Instant::now();
+    for _ in 0..rounds {
+        for &s in spots {
+            black_box(f(black_box(s)));
+        }
+    }
+    t.elapsed().as_secs_f64()
+}
+
+fn report(name: &str, q: &Qpd, spots: &[Spot], rounds: usize) {
+    let calls = (spots.len() * rounds) as f64;
+    let fast = |s| q.signals(s);
+    let peer = |s| peer::signals(q, s);
+    // Warm both (the table is built on first use), then alternate short runs
+    // (a few ms each) of the two and keep the best of each: on a busy machine the
+    // best run is the one the other processes left alone, and alternating keeps
+    // slow drifts from favouring either.
+    run(spots, 1, &fast);
+    run(spots, 1, &peer);
+    let (mut fast_s, mut peer_s) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..25 {
+        fast_s = fast_s.min(run(spots, rounds, &fast));
+        peer_s = peer_s.min(run(spots, rounds, &peer));
+    }
+    let (fast_ns, peer_ns) = (fast_s / calls * 1e9, peer_s / calls * 1e9);
+    println!("  {name}");
+    println!("    Qpd::signals (table erf):          {fast_ns:6.2} ns/spot");
+    println!(
+        "    peer: same with libm erf/erfc:     {peer_ns:6.2} ns/spot  (peer / table = {:.2})",
+        peer_ns / fast_ns
+    );
+}
+
+fn main() {
+    let q = Bench::virgo_lab().qpd;
+    println!(
+        "exact quadrant response, one spot per call (a = {} mm, 2b = {} um), best of 25 alternating runs",
+        q.half_size_m * 1e3,
+        2.0 * q.half_gap_m * 1e6
+    );
+
+    // The plant's workload: the two spots of plant_throughput.
+    let plant: Vec<Spot> = (0..1024)
+        .flat_map(|i| {
+            let x = i as f64 * 1e-7;
+            [Spot::round(x, -x, 800e-6), Spot::round(-x, x, 692e-6)]
+        })
+        .collect();
+    report(
+        "plant workload: near-centre spots, w = 800/692 um",
+        &q,
+        &plant,
+        100,
+    );
+
+    // A sweep: positions over ±1.5 detector half-sizes, radii 50 um .. 5 mm, in a
+    // scrambled order (so branches are not predictable from one call to the next).
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut uniform = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let reach = 1.5 * q.half_size_m;
+    let sweep: Vec<Spot> = (0..2048)
+        .map(|_| Spot {
+            x_m: reach * (2.0 * uniform() - 1.0),
+            y_m: reach * (2.0 * uniform() - 1.0),
+            wx_m: 50e-6 * 100f64.powf(uniform()),
+            wy_m: 50e-6 * 100f64.powf(uniform()),
+        })
+        .collect();
+    report(
+        "sweep: anywhere on/off the detector, w = 50 um .. 5 mm",
+        &q,
+        &sweep,
+        100,
+    );
+
+    println!("  target: <= 8 ns per spot (the plant evaluates two per sample)");
+    println!("  reproduce: cargo bench -p bpc-sim --bench erf");
+}
