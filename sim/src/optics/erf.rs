@@ -5,8 +5,7 @@
 //! time), and each spot needs up to eight values of `erf`/`erfc`. `libm::erf` and
 //! `libm::erfc` cost 5–20 ns a call and branch on the argument range; this module
 //! gives the same values to within about an ulp in a few ns of straight-line code
-//! (no branch at all: arguments past the table are clamped onto a row that
-//! holds `(erf, erfc) = (1, 0)`).
+//! (one branch, taken only past the table, where `(erf, erfc) = (1, 0)`).
 //!
 //! Method: a table of the nodes `x_j = j·h`, `h = 1/2048`, `j = 0..=13312` (that
 //! is `[0, 6.5]`), holds per node `erf(x_j)`, `erfc(x_j)` (from `libm`, computed
@@ -16,11 +15,13 @@
 //! `a = x_j + d` with `x_j` the nearest node, `|d| ≤ h/2 = 1/4096`, and
 //! `erf(a) = erf(x_j) + p(d)`, `erfc(a) = erfc(x_j) − p(d)`, `p(d) = Σ c_k d^k`.
 //! Both come from the same `p(d)`, so neither has cancellation: `erfc` keeps its
-//! small values in the tail (`|p(d)| ≤ 0.002·erfc(x_j)` there). The node is
+//! small values in the tail (`|p(d)| ≤ 0.004·erfc(x_j)` there). The node is
 //! found by the add-1.5·2⁵²-and-subtract rounding trick (no float-to-integer
-//! conversion), and `d` is exact. The fine grid is a speed choice: a cubic-plus-one
-//! polynomial is a short dependency chain; the price is a 770 kB table of 48-byte
-//! rows, of which a plant touches only the few rows near its spots' edges.
+//! conversion), and `d` is exact. The fine grid is a speed choice: a quartic is a
+//! short dependency chain (degree 6 on `h = 1/128` measured slower); the price is
+//! a 786 kB table (16 384 rows of 48 bytes, padded to a power of two so that a
+//! mask bounds the index), of which a plant touches only the few rows near its
+//! spots' inner edges.
 //!
 //! Accuracy (absolute, for every argument):
 //! - truncation: the remainder of the degree-4 Taylor polynomial is
@@ -78,9 +79,13 @@ const INDEX_MASK: u64 = ROWS as u64 - 1;
 #[derive(Debug, Clone, Copy)]
 #[repr(C)]
 struct Row {
-    erf: f64,
-    erfc: f64,
-    /// `c[k-1] = h^k erf⁽ᵏ⁾(x_j)/k!` (the Taylor coefficients in units of `h`).
+    /// `erf(x_j)/2`.
+    half_erf: f64,
+    /// `erfc(x_j)/2`.
+    half_erfc: f64,
+    /// `c[k-1] = h^k erf⁽ᵏ⁾(x_j)/(2·k!)`: half the Taylor coefficients, in
+    /// units of `h`. (Halves, because the quadrant model wants half the values;
+    /// halving is exact, so nothing is lost.)
     c: [f64; 4],
 }
 
@@ -90,12 +95,12 @@ static TABLE: LazyLock<Box<[Row; ROWS]>> = LazyLock::new(build);
 fn build() -> Box<[Row; ROWS]> {
     let two_over_sqrt_pi = std::f64::consts::FRAC_2_SQRT_PI;
     let zero = Row {
-        erf: 0.0,
-        erfc: 0.0,
+        half_erf: 0.0,
+        half_erfc: 0.0,
         c: [0.0; 4],
     };
     let mut rows = vec![zero; ROWS];
-    rows[LAST_NODE + 1].erf = 1.0;
+    rows[LAST_NODE + 1].half_erf = 0.5;
     for (j, row) in rows.iter_mut().take(LAST_NODE + 1).enumerate() {
         // j·h and its square are exact in f64.
         let x = j as f64 * STEP;
@@ -108,11 +113,11 @@ fn build() -> Box<[Row; ROWS]> {
         for k in 1..=4 {
             factorial *= k as f64;
             h_pow *= STEP;
-            row.c[k - 1] = sign * g * h[k - 1] / factorial * h_pow;
+            row.c[k - 1] = 0.5 * (sign * g * h[k - 1] / factorial * h_pow);
             sign = -sign;
         }
-        row.erf = libm::erf(x);
-        row.erfc = libm::erfc(x);
+        row.half_erf = 0.5 * libm::erf(x);
+        row.half_erfc = 0.5 * libm::erfc(x);
     }
     match rows.into_boxed_slice().try_into() {
         Ok(rows) => rows,
@@ -142,44 +147,53 @@ impl ErfTable {
     }
 
     /// `(erf(a), erfc(a))` for `a = s·h ≥ 0` given in units of the node spacing
-    /// `h` = 1/[`NODES_PER_UNIT`] (callers that scale their argument anyway fold
-    /// the factor in and save a multiplication on the critical path; the result
-    /// is bit for bit that of [`Self::erf_erfc_nonneg`] at `s/NODES_PER_UNIT`).
-    /// Straight-line code: a clamp, one row load and a cubic.
+    /// `h` = 1/[`NODES_PER_UNIT`]: twice [`Self::half_erf_erfc_steps`].
     #[inline(always)]
     pub fn erf_erfc_steps(self, s: f64) -> (f64, f64) {
-        // Arguments past the last node go to the row after it, (erf, erfc) =
-        // (1, 0) with zero coefficients: a clamp, not a branch. (Written so that
-        // NaN passes through: NaN > x is false.)
-        let s = if s > ZERO_TAIL_STEPS {
-            ZERO_TAIL_STEPS
-        } else {
-            s
-        };
+        let (e, c) = self.half_erf_erfc_steps(s);
+        (2.0 * e, 2.0 * c)
+    }
+
+    /// `(erf(a)/2, erfc(a)/2)` for `a = s·h ≥ 0` given in units of the node
+    /// spacing `h` = 1/[`NODES_PER_UNIT`]. The quadrant model wants exactly
+    /// these: callers that scale their argument anyway fold the factor in, and
+    /// both save a multiplication on the critical path (halving and scaling by
+    /// a power of two are exact, so the bits are those of the full values).
+    /// One predictable branch for arguments past the table, else straight-line
+    /// code: one row load and a quartic.
+    #[inline(always)]
+    pub fn half_erf_erfc_steps(self, s: f64) -> (f64, f64) {
+        // Past the table (1, 0)/2 exactly; NaN goes on (NaN >= x is false). A
+        // clamp onto the zero row instead of the branch measured slower.
+        if s >= ZERO_TAIL_STEPS {
+            return (0.5, 0.0);
+        }
         // Round s to the nearest integer j by adding 1.5·2^52: the sum's low
         // mantissa bits are j, and subtracting it back gives j as an f64,
         // exactly; u = s - j is exact too (|u| ≤ 1/2). Cheaper than
         // float-to-integer conversions. NaN gives u = NaN.
         let r = s + ROUNDER;
         let u = s - (r - ROUNDER);
-        // j ≤ LAST_NODE + 1 here; the mask keeps even a NaN's payload in the table.
+        // j ≤ LAST_NODE + 1 here (the row after the last node is (1, 0)/2 with
+        // zero coefficients); the mask keeps even a NaN's payload in the table.
         let row = &self.rows[(r.to_bits() & INDEX_MASK) as usize];
         let c = &row.c;
-        // u·c1 + u²·(c2 + u·c3): the coefficients are stored as c_k·h^k, a
-        // power-of-two scaling of the Taylor ones, so this is bit for bit the
-        // polynomial in d = u·h; |p| ≤ 7e-5, so its rounding costs < 1e-20.
+        // u·c1 + u²·((c2 + u·c3) + u²·c4): the coefficients are stored scaled by
+        // h^k/2, a power of two, so this is bit for bit half the polynomial in
+        // d = u·h; |p| ≤ 1.4e-4, so its rounding costs < 1e-19.
         let u2 = u * u;
         let p = u * c[0] + u2 * ((c[1] + u * c[2]) + u2 * c[3]);
-        (row.erf + p, row.erfc - p)
+        (row.half_erf + p, row.half_erfc - p)
     }
 
-    /// `erf(x)`, within one ulp (see the module doc).
+    /// `erf(x)`, within 1.5 ulp + 4e-18 (see the module doc).
     #[inline]
     pub fn erf(self, x: f64) -> f64 {
         self.erf_erfc_nonneg(x.abs()).0.copysign(x)
     }
 
-    /// `erfc(x)`, within one ulp + 4e-18 absolute (0 beyond [`CUTOFF`]).
+    /// `erfc(x)`, within 1.5 ulp + 4e-18 (0 from half a node step past
+    /// [`CUTOFF`] on, where the exact value is below 3.8e-20).
     #[inline]
     pub fn erfc(self, x: f64) -> f64 {
         let (e, c) = self.erf_erfc_nonneg(x.abs());

@@ -126,19 +126,19 @@ pub struct Qpd {
 }
 
 /// Fraction of a unit 1-D Gaussian in `[u1, u2]` (`u1 < u2`) from the scaled
-/// ends `t1 = √2(u1 - c)/w`, `t2 = √2(u2 - c)/w` and `(erf, erfc)` at `|t1|`,
-/// `|t2|`. An interval on one side of the centre is a difference of two `erfc`
+/// ends `t1 = √2(u1 - c)/w`, `t2 = √2(u2 - c)/w` and `(erf, erfc)/2` at `|t1|`,
+/// `|t2|` (halves: the fraction is half a difference of `erf`). An interval on one side of the centre is a difference of two `erfc`
 /// (no cancellation in the tails: absolute accuracy ~1e-16 even when both ends
 /// are far out), one that contains the centre a sum of two `erf`.
 #[inline(always)]
 fn interval_fraction_from(t1: f64, t2: f64, end1: (f64, f64), end2: (f64, f64)) -> f64 {
     let ((erf1, erfc1), (erf2, erfc2)) = (end1, end2);
     if t1 >= 0.0 {
-        0.5 * (erfc1 - erfc2)
+        erfc1 - erfc2
     } else if t2 <= 0.0 {
-        0.5 * (erfc2 - erfc1)
+        erfc2 - erfc1
     } else {
-        0.5 * (erf1 + erf2)
+        erf1 + erf2
     }
 }
 
@@ -147,13 +147,13 @@ fn interval_fraction_from(t1: f64, t2: f64, end1: (f64, f64), end2: (f64, f64)) 
 /// ranges); [`Qpd::signals`] uses the same formulas, inlined.
 fn interval_fraction(u1: f64, u2: f64, c: f64, w: f64) -> f64 {
     let erf = ErfTable::get();
-    let k = std::f64::consts::SQRT_2 / w;
+    let k = (std::f64::consts::SQRT_2 * NODES_PER_UNIT) / w;
     let (t1, t2) = (k * (u1 - c), k * (u2 - c));
     interval_fraction_from(
         t1,
         t2,
-        erf.erf_erfc_nonneg(t1.abs()),
-        erf.erf_erfc_nonneg(t2.abs()),
+        erf.half_erf_erfc_steps(t1.abs()),
+        erf.half_erf_erfc_steps(t2.abs()),
     )
 }
 
@@ -181,27 +181,19 @@ impl Qpd {
         // Both outer edges where the table gives exactly (1, 0):
         // min(t1, -t2) = k(a - |c|), exactly.
         if k * (a - centre_m.abs()) >= ZERO_TAIL_STEPS {
-            let (erf0, erfc0) = erf.erf_erfc_steps(t0.abs());
-            let (erf3, erfc3) = erf.erf_erfc_steps(t3.abs());
-            // `interval_fraction_from` with (erf, erfc) = (1, 0) at the outer
-            // edges; `[t0, t1]` cannot lie left of the centre, nor `[t2, t3]`
-            // right of it.
-            let plus = if t0 >= 0.0 {
-                0.5 * (erfc0 - 0.0)
-            } else {
-                0.5 * (erf0 + 1.0)
-            };
-            let minus = if t3 <= 0.0 {
-                0.5 * (erfc3 - 0.0)
-            } else {
-                0.5 * (1.0 + erf3)
-            };
+            let (erf0, erfc0) = erf.half_erf_erfc_steps(t0.abs());
+            let (erf3, erfc3) = erf.half_erf_erfc_steps(t3.abs());
+            // `interval_fraction_from` with (erf, erfc)/2 = (1/2, 0) at the
+            // outer edges; `[t0, t1]` cannot lie left of the centre, nor
+            // `[t2, t3]` right of it.
+            let plus = if t0 >= 0.0 { erfc0 - 0.0 } else { erf0 + 0.5 };
+            let minus = if t3 <= 0.0 { erfc3 - 0.0 } else { 0.5 + erf3 };
             return (plus, minus);
         }
-        let e0 = erf.erf_erfc_steps(t0.abs());
-        let e1 = erf.erf_erfc_steps(t1.abs());
-        let e2 = erf.erf_erfc_steps(t2.abs());
-        let e3 = erf.erf_erfc_steps(t3.abs());
+        let e0 = erf.half_erf_erfc_steps(t0.abs());
+        let e1 = erf.half_erf_erfc_steps(t1.abs());
+        let e2 = erf.half_erf_erfc_steps(t2.abs());
+        let e3 = erf.half_erf_erfc_steps(t3.abs());
         (
             interval_fraction_from(t0, t1, e0, e1),
             interval_fraction_from(t2, t3, e2, e3),
