@@ -186,6 +186,30 @@ impl ErfTable {
         (row.half_erf + p, row.half_erfc - p)
     }
 
+    /// Four [`Self::half_erf_erfc_steps`] at once, for arguments that the
+    /// caller has checked are all below [`ZERO_TAIL_STEPS`]: the same arithmetic
+    /// lane by lane (bit for bit the same results), written as straight-line
+    /// code over four lanes so that the compiler can pair them in SIMD registers.
+    #[inline(always)]
+    pub fn half_erf_erfc_steps4(self, s: [f64; 4]) -> ([f64; 4], [f64; 4]) {
+        let mut u = [0.0; 4];
+        let mut rows = [&self.rows[0]; 4];
+        for i in 0..4 {
+            let r = s[i] + ROUNDER;
+            u[i] = s[i] - (r - ROUNDER);
+            rows[i] = &self.rows[(r.to_bits() & INDEX_MASK) as usize];
+        }
+        let (mut e, mut c) = ([0.0; 4], [0.0; 4]);
+        for i in 0..4 {
+            let (u, k) = (u[i], &rows[i].c);
+            let u2 = u * u;
+            let p = u * k[0] + u2 * ((k[1] + u * k[2]) + u2 * k[3]);
+            e[i] = rows[i].half_erf + p;
+            c[i] = rows[i].half_erfc - p;
+        }
+        (e, c)
+    }
+
     /// `erf(x)`, within 1.5 ulp + 4e-18 (see the module doc).
     #[inline]
     pub fn erf(self, x: f64) -> f64 {

@@ -200,10 +200,37 @@ impl Qpd {
         )
     }
 
-    /// The four segment signals for a spot.
+    /// The four segment signals for a spot. A spot well inside the detector
+    /// (the plant's case) costs one branch and four table evaluations; any
+    /// other spot up to eight, axis by axis.
     #[inline]
     pub fn signals(&self, spot: Spot) -> QpdSignals {
         let erf = ErfTable::get();
+        let (a, b) = (self.half_size_m, self.half_gap_m);
+        let k = std::f64::consts::SQRT_2 * NODES_PER_UNIT;
+        let (kx, ky) = (k / spot.wx_m, k / spot.wy_m);
+        let (cx, cy) = (spot.x_m, spot.y_m);
+        // The usual case of `axis_fractions` for both axes at once: all outer
+        // edges past the table, all four inner edges in it. One branch, then
+        // four evaluations side by side (the same bits as `axis_fractions`).
+        let t = [kx * (b - cx), ky * (b - cy), kx * (-b - cx), ky * (-b - cy)];
+        let s = [t[0].abs(), t[1].abs(), t[2].abs(), t[3].abs()];
+        let usual = (kx * (a - cx.abs()) >= ZERO_TAIL_STEPS)
+            & (ky * (a - cy.abs()) >= ZERO_TAIL_STEPS)
+            & (s[0] < ZERO_TAIL_STEPS)
+            & (s[1] < ZERO_TAIL_STEPS)
+            & (s[2] < ZERO_TAIL_STEPS)
+            & (s[3] < ZERO_TAIL_STEPS);
+        if usual {
+            let (e, c) = erf.half_erf_erfc_steps4(s);
+            let xp = if t[0] >= 0.0 { c[0] - 0.0 } else { e[0] + 0.5 };
+            let yp = if t[1] >= 0.0 { c[1] - 0.0 } else { e[1] + 0.5 };
+            let xm = if t[2] <= 0.0 { c[2] - 0.0 } else { 0.5 + e[2] };
+            let ym = if t[3] <= 0.0 { c[3] - 0.0 } else { 0.5 + e[3] };
+            return QpdSignals {
+                segments: [xp * yp, xp * ym, xm * ym, xm * yp],
+            };
+        }
         let (xp, xm) = self.axis_fractions(erf, spot.x_m, spot.wx_m);
         let (yp, ym) = self.axis_fractions(erf, spot.y_m, spot.wy_m);
         QpdSignals {
@@ -433,6 +460,41 @@ mod tests {
         // differ by two ulps (the worst here is 2.2e-16, a spot centred on a
         // segment, where 0.5·(1 + erf) of each carries erf's last-bit error).
         assert!(worst > 0.0, "worst {worst:e}");
+    }
+
+    #[test]
+    fn the_fast_paths_give_the_bits_of_the_general_formula() {
+        // `signals` takes shortcuts when outer edges are past the table; each
+        // must reproduce the four-edge formula of `interval_fraction` exactly.
+        let (a, b) = (EOS.half_size_m, EOS.half_gap_m);
+        let mut usual = 0;
+        for i in -60..=60 {
+            for &w in &[30e-6, 200e-6, 692e-6, 800e-6, 2e-3, 6e-3] {
+                let x = i as f64 * 70e-6;
+                let spot = Spot {
+                    x_m: x,
+                    y_m: -0.37 * x,
+                    wx_m: w,
+                    wy_m: 0.9 * w,
+                };
+                let f = |c: f64, w: f64| {
+                    (
+                        interval_fraction(b, a, c, w),
+                        interval_fraction(-a, -b, c, w),
+                    )
+                };
+                let (xp, xm) = f(spot.x_m, spot.wx_m);
+                let (yp, ym) = f(spot.y_m, spot.wy_m);
+                let general = [xp * yp, xp * ym, xm * ym, xm * yp];
+                assert_eq!(EOS.signals(spot).segments, general, "{spot:?}");
+                let k = std::f64::consts::SQRT_2 * NODES_PER_UNIT / w;
+                usual += usize::from(k * (a - x.abs()) >= ZERO_TAIL_STEPS);
+            }
+        }
+        assert!(
+            usual > 200 && usual < 700,
+            "{usual} of 726 on the fast path"
+        );
     }
 
     #[test]
