@@ -205,15 +205,23 @@ impl Qpd {
     /// other spot up to eight, axis by axis.
     #[inline]
     pub fn signals(&self, spot: Spot) -> QpdSignals {
+        // The fields go in registers: the compiler pairs x with y in SIMD
+        // registers, and loading such a pair from a spot in memory as one
+        // 16-byte word stalls when the caller stored the fields one by one.
+        self.signals_of(spot.x_m, spot.y_m, spot.wx_m, spot.wy_m)
+    }
+
+    /// [`Qpd::signals`] of a spot given by its fields.
+    fn signals_of(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> QpdSignals {
         let erf = ErfTable::get();
         let (a, b) = (self.half_size_m, self.half_gap_m);
         let k = std::f64::consts::SQRT_2 * NODES_PER_UNIT;
-        let (kx, ky) = (k / spot.wx_m, k / spot.wy_m);
-        let (cx, cy) = (spot.x_m, spot.y_m);
+        let (kx, ky) = (k / wx, k / wy);
         // The usual case of `axis_fractions` for both axes at once: all outer
         // edges past the table, all four inner edges in it. One branch, then
         // four evaluations side by side (the same bits as `axis_fractions`).
-        let t = [kx * (b - cx), ky * (b - cy), kx * (-b - cx), ky * (-b - cy)];
+        // Lanes [x inner +, x inner -, y inner +, y inner -].
+        let t = [kx * (b - cx), kx * (-b - cx), ky * (b - cy), ky * (-b - cy)];
         let s = [t[0].abs(), t[1].abs(), t[2].abs(), t[3].abs()];
         let usual = (kx * (a - cx.abs()) >= ZERO_TAIL_STEPS)
             & (ky * (a - cy.abs()) >= ZERO_TAIL_STEPS)
@@ -224,15 +232,15 @@ impl Qpd {
         if usual {
             let (e, c) = erf.half_erf_erfc_steps4(s);
             let xp = if t[0] >= 0.0 { c[0] - 0.0 } else { e[0] + 0.5 };
-            let yp = if t[1] >= 0.0 { c[1] - 0.0 } else { e[1] + 0.5 };
-            let xm = if t[2] <= 0.0 { c[2] - 0.0 } else { 0.5 + e[2] };
+            let xm = if t[1] <= 0.0 { c[1] - 0.0 } else { 0.5 + e[1] };
+            let yp = if t[2] >= 0.0 { c[2] - 0.0 } else { e[2] + 0.5 };
             let ym = if t[3] <= 0.0 { c[3] - 0.0 } else { 0.5 + e[3] };
             return QpdSignals {
                 segments: [xp * yp, xp * ym, xm * ym, xm * yp],
             };
         }
-        let (xp, xm) = self.axis_fractions(erf, spot.x_m, spot.wx_m);
-        let (yp, ym) = self.axis_fractions(erf, spot.y_m, spot.wy_m);
+        let (xp, xm) = self.axis_fractions(erf, cx, wx);
+        let (yp, ym) = self.axis_fractions(erf, cy, wy);
         QpdSignals {
             segments: [xp * yp, xp * ym, xm * ym, xm * yp],
         }
