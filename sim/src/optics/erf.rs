@@ -10,7 +10,8 @@
 //! Method: a table of the nodes `x_j = j·h`, `h = 1/2048`, `j = 0..=13312` (that
 //! is `[0, 6.5]`), holds per node `erf(x_j)`, `erfc(x_j)` (from `libm`, computed
 //! once on first use, ≈ 1 ms) and the Taylor coefficients `c_k = erf⁽ᵏ⁾(x_j)/k!`,
-//! `k = 1..=4`, with `erf⁽ᵏ⁾(x) = (−1)^(k−1) (2/√π) H_(k−1)(x) e^(−x²)`
+//! `k = 1..=4`, all stored halved (the quadrant model's fractions are half
+//! differences; halving is exact), with `erf⁽ᵏ⁾(x) = (−1)^(k−1) (2/√π) H_(k−1)(x) e^(−x²)`
 //! (physicists' Hermite polynomials). An argument `a ≥ 0` is split as
 //! `a = x_j + d` with `x_j` the nearest node, `|d| ≤ h/2 = 1/4096`, and
 //! `erf(a) = erf(x_j) + p(d)`, `erfc(a) = erfc(x_j) − p(d)`, `p(d) = Σ c_k d^k`.
@@ -44,8 +45,9 @@
 //! `[−7, 7]` (nodes of a coarser grid, midpoints between them, the cutoff and
 //! just past it, 6.0, tiny arguments: the fixture `fixtures/mpmath/erf.csv`,
 //! written by `ci/erf_reference.py`) and with `libm` at 200 001 points. The
-//! quadrant model's tests compare `Qpd::signals` with a `libm` reference, and the
-//! benchmark `sim/benches/erf.rs` measures it.
+//! quadrant model's tests compare `Qpd::signals` with a `libm` reference (and
+//! check fractions, sums and symmetry by proptest); the benchmark
+//! `sim/benches/erf.rs` measures it against the same computation on `libm`.
 
 use std::sync::LazyLock;
 
@@ -68,8 +70,8 @@ const LAST_NODE: usize = 13_312;
 /// exactly: every argument from half a step past [`CUTOFF`] on gets it.
 pub const ZERO_TAIL_STEPS: f64 = (LAST_NODE + 1) as f64;
 
-/// Rows in the table: the nodes and the row for beyond them, padded with zeros to a power of two so that a
-/// mask keeps every index inside without a comparison.
+/// Rows in the table: the nodes and the row past them, padded with zeros to a
+/// power of two so that a mask keeps every index inside without a comparison.
 const ROWS: usize = 16_384;
 
 /// `ROWS - 1`.

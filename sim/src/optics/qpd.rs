@@ -25,8 +25,8 @@
 //!   spot shrinks towards the gap (while the sum itself collapses).
 //!
 //! The plant evaluates this at every sample, so the error functions come from
-//! the table of [`super::erf`] (≤ 1.5 ulp + 4e-18 of the exact values, branch-free)
-//! rather than `libm`; each interval is a difference of two `erfc` when it lies
+//! the table of [`super::erf`] (≤ 1.5 ulp + 4e-18 of the exact values, a few ns
+//! each) rather than `libm`; each interval is a difference of two `erfc` when it lies
 //! on one side of the spot centre (so tails keep absolute accuracy) and a sum of
 //! two `erf` when it contains it. Every segment fraction agrees with the same
 //! formulas on `libm` to ≤ 3e-16 absolute, about two ulps of values near 1, and
@@ -127,9 +127,10 @@ pub struct Qpd {
 
 /// Fraction of a unit 1-D Gaussian in `[u1, u2]` (`u1 < u2`) from the scaled
 /// ends `t1 = √2(u1 - c)/w`, `t2 = √2(u2 - c)/w` and `(erf, erfc)/2` at `|t1|`,
-/// `|t2|` (halves: the fraction is half a difference of `erf`). An interval on one side of the centre is a difference of two `erfc`
-/// (no cancellation in the tails: absolute accuracy ~1e-16 even when both ends
-/// are far out), one that contains the centre a sum of two `erf`.
+/// `|t2|` (halves: the fraction is half a difference of `erf`). An interval on
+/// one side of the centre is a difference of two `erfc` (no cancellation in the
+/// tails: absolute accuracy ~1e-16 even when both ends are far out), one that
+/// contains the centre a sum of two `erf`.
 #[inline(always)]
 fn interval_fraction_from(t1: f64, t2: f64, end1: (f64, f64), end2: (f64, f64)) -> f64 {
     let ((erf1, erfc1), (erf2, erfc2)) = (end1, end2);
