@@ -84,24 +84,21 @@ impl DofJitterSpec {
 /// Time-domain generator of the four DOFs `[x, y, θy, θx]` (the order of
 /// [`JitterSpecs`]).
 ///
-/// Laid out for speed: the drift, air and floor states of the four DOFs sit in
-/// `[f64; 4]` lanes, and the mount resonances of all DOFs, DOF after DOF, in
-/// packets of four band-passes stepped together, so the compiler turns each
-/// update into a few vector operations. Each filter takes its deviate unscaled:
-/// the noise level σ is folded into its input coefficient. One step takes every
-/// deviate it needs at once ([`Jitter::step_with`]): four Gaussian ones for the
-/// floors, and [`Jitter::drive_deviates`] of the white drive: `drift[4], air[4]`,
-/// then one per resonance in the order of the specs.
+/// Laid out for speed: every state is a lane per DOF, so the compiler turns each
+/// update into a few vector operations and the components add lane by lane. The
+/// mount resonances form packets of four band-passes, packet `k` holding the
+/// `k`-th resonance of each DOF (a DOF with fewer resonances has a lane at rest
+/// there). Each filter takes its deviate unscaled: the noise level σ is folded
+/// into its input coefficient. One step takes every deviate it needs at once
+/// ([`Jitter::step_with`]): four Gaussian ones for the floors, and
+/// [`Jitter::drive_deviates`] of the white drive: `drift[4], air[4]`, then four per
+/// resonance packet (a lane at rest ignores its deviate).
 #[derive(Debug, Clone)]
 pub struct Jitter {
     drift: Lags,
     air: [Lags; 2],
     floor_sigma: [f64; 4],
     resonances: Vec<ResonancePacket>,
-    resonance_count: usize,
-    /// Lanes `[start, end)` of each DOF's resonances in the packets.
-    dof_lanes: [(usize, usize); 4],
-    outputs: Vec<f64>,
     scratch: Vec<f64>,
 }
 
@@ -137,7 +134,7 @@ impl Lags {
 /// together, in state coordinates where the output is the second state
 /// (`x₁ ← c₁ x₁`: the band-pass output matrix is `[0, c₁]`) and the input is the
 /// unscaled deviate (`Γ ← σ Γ`). Unused lanes have zero coefficients and stay at
-/// rest.
+/// rest (output exactly 0).
 #[derive(Debug, Clone, Copy, Default)]
 struct ResonancePacket {
     phi: [[[f64; 4]; 2]; 2],
@@ -187,24 +184,16 @@ impl Jitter {
         let dofs = specs.dofs();
         // White noise of one-sided ASD `a` sampled every `dt` has σ = a √(1/(2 dt)).
         let sigma = |asd: f64| asd * (0.5 / dt_s).sqrt();
-        let mut resonances: Vec<ResonancePacket> = Vec::new();
-        let mut dof_lanes = [(0, 0); 4];
-        let mut count = 0;
+        let packets = dofs.iter().map(|s| s.resonances.len()).max().unwrap_or(0);
+        let mut resonances = vec![ResonancePacket::default(); packets];
         for (dof, spec) in dofs.iter().enumerate() {
-            let start = count;
-            for r in &spec.resonances {
-                if count % 4 == 0 {
-                    resonances.push(ResonancePacket::default());
-                }
-                let p = resonances.last_mut().expect("a packet was just pushed");
+            for (p, r) in resonances.iter_mut().zip(&spec.resonances) {
                 p.set(
-                    count % 4,
+                    dof,
                     &Discrete2::band_pass(r.f_hz, r.q, dt_s),
                     sigma(r.peak_asd),
                 );
-                count += 1;
             }
-            dof_lanes[dof] = (start, count);
         }
         Jitter {
             drift: Lags::new(
@@ -222,11 +211,8 @@ impl Jitter {
                 Lags::new(|d| Discrete1::new(dofs[d].air_corner_hz, 1.0, dt_s), [1.0; 4]),
             ],
             floor_sigma: dofs.map(|s| sigma(s.floor_asd)),
-            outputs: vec![0.0; 4 * resonances.len()],
-            scratch: vec![0.0; SHAPED_DEVIATES + count],
+            scratch: vec![0.0; SHAPED_DEVIATES + 4 * packets],
             resonances,
-            resonance_count: count,
-            dof_lanes,
         }
     }
 
@@ -286,7 +272,7 @@ impl Jitter {
 
     /// White-drive deviates one step consumes (drift, air, resonances).
     pub fn drive_deviates(&self) -> usize {
-        SHAPED_DEVIATES + self.resonance_count
+        SHAPED_DEVIATES + 4 * self.resonances.len()
     }
 
     /// Advance one sample and return the jitter of `[x, y, θy, θx]`, SI.
@@ -322,21 +308,10 @@ impl Jitter {
         let air = self.air[1].step(&a0);
         let mut total: [f64; 4] =
             std::array::from_fn(|d| drift[d] + air[d] + self.floor_sigma[d] * floor[d]);
-        for (j, (p, out)) in self
-            .resonances
-            .iter_mut()
-            .zip(self.outputs.chunks_exact_mut(4))
-            .enumerate()
-        {
-            // Lanes past the last resonance get 0 (a select, not a short copy).
-            let zj: [f64; 4] = std::array::from_fn(|i| {
-                let k = 4 * j + i;
-                if k < bands.len() { bands[k] } else { 0.0 }
-            });
-            out.copy_from_slice(&p.step(&zj));
-        }
-        for (t, &(start, end)) in total.iter_mut().zip(&self.dof_lanes) {
-            for y in &self.outputs[start..end] {
+        for (p, z) in self.resonances.iter_mut().zip(bands.chunks_exact(4)) {
+            let y = p.step(z.try_into().expect("chunks of four"));
+            // A lane at rest adds exactly 0.
+            for (t, y) in total.iter_mut().zip(y) {
                 *t += y;
             }
         }
@@ -389,14 +364,22 @@ mod tests {
         })
     }
 
-    fn assert_near(v: [f64; 4], want: [f64; 4], tol: f64) {
+    /// Each DOF within `tol_each` of its expected variance (a wrong lane or DOF
+    /// is off by factors); for equal specs also the mean ratio of the four
+    /// independent realisations within `tol_mean`. The tolerances are about four
+    /// standard deviations of the estimates, derived per test.
+    fn assert_near(v: [f64; 4], want: [f64; 4], tol_each: f64, tol_mean: Option<f64>) {
         for d in 0..4 {
             assert!(
-                (v[d] / want[d] - 1.0).abs() < tol,
+                (v[d] / want[d] - 1.0).abs() < tol_each,
                 "DOF {d}: {} vs {}",
                 v[d],
                 want[d]
             );
+        }
+        if let Some(tol) = tol_mean {
+            let mean = (0..4).map(|d| v[d] / want[d]).sum::<f64>() / 4.0;
+            assert!((mean - 1.0).abs() < tol, "mean ratio {mean}");
         }
     }
 
@@ -405,7 +388,8 @@ mod tests {
         // Variance of white noise of one-sided ASD a up to fs/2: a² fs/2.
         let spec = only(|s| s.floor_asd = 3e-9);
         let v = sample_variances(&uniform(spec), 1e-3, 100_000, 1);
-        assert_near(v, [3e-9f64.powi(2) * 500.0; 4], 0.015);
+        // σ of a white variance estimate: √(2/n) = 0.45 %.
+        assert_near(v, [3e-9f64.powi(2) * 500.0; 4], 0.02, Some(0.01));
     }
 
     #[test]
@@ -416,8 +400,13 @@ mod tests {
             s.air_corner_hz = 5.0;
         });
         let v = sample_variances(&uniform(spec), 1e-3, 400_000, 2);
-        // 400 s of a process with ~30 ms correlation: a few % statistical scatter.
-        assert_near(v, [1e-12 * 5.0 * std::f64::consts::PI / 4.0; 4], 0.08);
+        // 400 s of a process with ~50 ms integral time: σ ≈ √(2·0.05/400) ≈ 1.6 %.
+        assert_near(
+            v,
+            [1e-12 * 5.0 * std::f64::consts::PI / 4.0; 4],
+            0.07,
+            Some(0.035),
+        );
     }
 
     #[test]
@@ -431,7 +420,13 @@ mod tests {
             }];
         });
         let v = sample_variances(&uniform(spec), 1e-4, 400_000, 3);
-        assert_near(v, [4e-18 * std::f64::consts::PI * 120.0 / 24.0; 4], 0.06);
+        // 40 s of a ring with a 32 ms decay: σ ≈ 2.8 % per DOF.
+        assert_near(
+            v,
+            [4e-18 * std::f64::consts::PI * 120.0 / 24.0; 4],
+            0.12,
+            Some(0.06),
+        );
     }
 
     #[test]
@@ -467,7 +462,8 @@ mod tests {
             bp(&ty_res),
             1e-14 * 50.0 * std::f64::consts::PI / 4.0,
         ];
-        assert_near(v, want, 0.06);
+        // σ ≈ 2.5 % per DOF (spread over seeds); a misrouted lane is off by factors.
+        assert_near(v, want, 0.1, None);
     }
 
     /// Sample excess kurtosis of each DOF.
