@@ -1,6 +1,12 @@
 //! Throughput of the plant alone: every device's physics at 10 kHz with the exact
-//! quadrant model, against real time and against its own parts measured in the
-//! same run (the exact response of the two quadrants, and the Gaussian noise).
+//! quadrant model (the two piezo mirrors, the input jitter, both quadrants with
+//! their front ends, the PSD and the stage), against real time, and against
+//! named peers measured in the same run: the per-sample work done the
+//! straightforward way (34 `rand_distr` Gaussian deviates and both quadrants on
+//! `libm`'s erf), and the plant's own noise and quadrant parts.
+//!
+//! The machine may be shared, so each figure is the best of many short runs
+//! (the speed the code reaches when it has the core).
 //!
 //! Reproduce: `cargo bench -p bpc-sim --bench plant_throughput`
 
@@ -8,69 +14,118 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use bpc_sim::bench::Bench;
-use bpc_sim::optics::qpd::Spot;
+use bpc_sim::optics::qpd::{Qpd, Spot};
 use bpc_sim::plant::Plant;
+use bpc_sim::plant::jitter::Jitter;
 use bpc_sim::plant::random::Noise;
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_xoshiro::Xoshiro256PlusPlus;
 
-fn best_of<F: FnMut() -> f64>(runs: usize, mut f: F) -> f64 {
-    (0..runs).map(|_| f()).fold(f64::INFINITY, f64::min)
+/// Samples per timed run.
+const RUN: usize = 100_000;
+/// Timed runs per figure; the best is kept.
+const RUNS: usize = 30;
+
+/// Best time per iteration over [`RUNS`] runs of [`RUN`] iterations, ns.
+fn best_ns(mut f: impl FnMut(usize)) -> f64 {
+    let mut best = f64::INFINITY;
+    for _ in 0..RUNS {
+        let t = Instant::now();
+        for i in 0..RUN {
+            f(i);
+        }
+        best = best.min(t.elapsed().as_secs_f64() / RUN as f64 * 1e9);
+    }
+    best
+}
+
+/// Segment fractions of a spot computed directly on `libm` (the peer of the
+/// plant's table-driven erf): `½[erf(√2(u₂−c)/w) − erf(√2(u₁−c)/w)]` per edge pair.
+fn libm_signals(qpd: &Qpd, spot: Spot) -> [f64; 4] {
+    let fraction = |u1: f64, u2: f64, c: f64, w: f64| {
+        let k = std::f64::consts::SQRT_2 / w;
+        0.5 * (libm::erf(k * (u2 - c)) - libm::erf(k * (u1 - c)))
+    };
+    let (a, b) = (qpd.half_size_m, qpd.half_gap_m);
+    let (xp, xm) = (
+        fraction(b, a, spot.x_m, spot.wx_m),
+        fraction(-a, -b, spot.x_m, spot.wx_m),
+    );
+    let (yp, ym) = (
+        fraction(b, a, spot.y_m, spot.wy_m),
+        fraction(-a, -b, spot.y_m, spot.wy_m),
+    );
+    [xp * yp, xp * ym, xm * ym, xm * yp]
 }
 
 fn main() {
     let bench = Bench::virgo_lab();
-    let rate_hz = bench.plant.as_ref().unwrap().rate_hz;
-    let n = 2_000_000usize;
+    let rate_hz = bench.plant.as_ref().expect("virgo-lab has a plant").rate_hz;
 
-    let plant_s = best_of(3, || {
-        let mut plant = Plant::new(&bench, 1).unwrap();
-        let t = Instant::now();
-        for i in 0..n {
-            let v = 50.0 + (i & 63) as f64 * 1e-3;
-            black_box(plant.step(black_box([v, 50.0, 50.0, v])));
-        }
-        t.elapsed().as_secs_f64()
+    let mut plant = Plant::new(&bench, 1).expect("virgo-lab has a plant");
+    let plant_ns = best_ns(|i| {
+        let v = 50.0 + (i & 63) as f64 * 1e-3;
+        black_box(plant.step(black_box([v, 50.0, 50.0, v])));
     });
 
     let qpd = bench.qpd;
-    let qpd_s = best_of(3, || {
-        let t = Instant::now();
-        for i in 0..n {
-            let x = (i & 1023) as f64 * 1e-7;
-            black_box(qpd.signals(black_box(Spot::round(x, -x, 800e-6))));
-            black_box(qpd.signals(black_box(Spot::round(-x, x, 692e-6))));
-        }
-        t.elapsed().as_secs_f64()
+    let spots = |i: usize| {
+        let x = (i & 1023) as f64 * 1e-8;
+        (Spot::round(x, -x, 800e-6), Spot::round(-x, x, 692e-6))
+    };
+    let qpd_ns = best_ns(|i| {
+        let (nf, ff) = spots(i);
+        black_box(qpd.signals(black_box(nf)));
+        black_box(qpd.signals(black_box(ff)));
+    });
+    let libm_qpd_ns = best_ns(|i| {
+        let (nf, ff) = spots(i);
+        black_box(libm_signals(&qpd, black_box(nf)));
+        black_box(libm_signals(&qpd, black_box(ff)));
     });
 
-    let noise_s = best_of(3, || {
-        let mut noise = Noise::new(2);
-        let t = Instant::now();
-        for _ in 0..n {
-            let mut acc = 0.0;
-            for _ in 0..32 {
-                acc += noise.normal();
-            }
-            black_box(acc);
+    let config = bench.plant.as_ref().expect("virgo-lab has a plant");
+    let drive = Jitter::new(&config.jitter, 1.0 / rate_hz).drive_deviates();
+    let mut noise = Noise::new(2);
+    let (mut gauss, mut white) = ([0.0; 16], vec![0.0; drive]);
+    let noise_ns = best_ns(|_| {
+        noise.fill_normal(&mut gauss);
+        noise.fill_white(&mut white);
+        black_box((&gauss, &white[..]));
+    });
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(2);
+    let mut naive = [0.0; 34];
+    let rand_distr_ns = best_ns(|_| {
+        for x in &mut naive {
+            *x = StandardNormal.sample(&mut rng);
         }
-        t.elapsed().as_secs_f64()
+        black_box(&naive);
     });
 
-    let per_sample_ns = plant_s / n as f64 * 1e9;
-    let realtime = (n as f64 / rate_hz) / plant_s;
-    println!("plant throughput, virgo-lab bench, {n} samples at {rate_hz} Hz (best of 3)");
+    let realtime = 1e9 / rate_hz / plant_ns;
+    let verdict = if realtime >= 1000.0 { "met" } else { "NOT met" };
+    let peer_ns = rand_distr_ns + libm_qpd_ns;
     println!(
-        "  full plant step:              {per_sample_ns:8.1} ns/sample  = {realtime:8.0}x real time"
+        "plant throughput, virgo-lab bench at {rate_hz} Hz (best of {RUNS} runs of {RUN} samples)"
+    );
+    println!("  full plant step:        {plant_ns:7.1} ns/sample = {realtime:6.0}x real time");
+    println!("  target:                 >= 1000x real time on one core: {verdict}");
+    println!(
+        "  peer, the straightforward draws alone (34 rand_distr StandardNormal + both quadrants on libm erf):"
     );
     println!(
-        "  peer: exact response of both quadrants alone: {:8.1} ns/sample  (plant / peer = {:.2})",
-        qpd_s / n as f64 * 1e9,
-        plant_s / qpd_s
+        "                          {peer_ns:7.1} ns/sample   (plant / peer = {:.2})",
+        plant_ns / peer_ns
+    );
+    println!("  parts of the plant, same run:");
+    println!(
+        "    both quadrants, exact with gap:     {qpd_ns:6.1} ns  (libm peer {libm_qpd_ns:6.1} ns: {:.2}x faster)",
+        libm_qpd_ns / qpd_ns
     );
     println!(
-        "  peer: 32 Gaussian deviates alone:              {:8.1} ns/sample  (plant / peer = {:.2})",
-        noise_s / n as f64 * 1e9,
-        plant_s / noise_s
+        "    one sample's noise (16 Gaussian + {drive} white): {noise_ns:6.1} ns  (rand_distr peer for 34 Gaussians {rand_distr_ns:6.1} ns: {:.2}x faster)",
+        rand_distr_ns / noise_ns
     );
-    println!("  target: >= 1000x real time on one core");
     println!("  reproduce: cargo bench -p bpc-sim --bench plant_throughput");
 }
