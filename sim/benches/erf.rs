@@ -85,6 +85,36 @@ fn report(name: &str, q: &Qpd, spots: &[Spot], rounds: usize) {
     );
 }
 
+/// The plant workload through `Qpd::signals_pair` (near and far field in one
+/// call), against the same spots through two `Qpd::signals` calls.
+fn report_pair(q: &Qpd, spots: &[Spot], rounds: usize) {
+    let pairs: Vec<[Spot; 2]> = spots.chunks_exact(2).map(|p| [p[0], p[1]]).collect();
+    let run_pairs = |f: &dyn Fn([Spot; 2]) -> [QpdSignals; 2]| {
+        let t = Instant::now();
+        for _ in 0..rounds {
+            for &p in &pairs {
+                black_box(f(black_box(p)));
+            }
+        }
+        t.elapsed().as_secs_f64()
+    };
+    let pair = |p: [Spot; 2]| q.signals_pair(p[0], p[1]);
+    let single = |p: [Spot; 2]| [q.signals(p[0]), q.signals(p[1])];
+    run_pairs(&pair);
+    let (mut pair_s, mut single_s) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..25 {
+        pair_s = pair_s.min(run_pairs(&pair));
+        single_s = single_s.min(run_pairs(&single));
+    }
+    let spots = (2 * pairs.len() * rounds) as f64;
+    let (pair_ns, single_ns) = (pair_s / spots * 1e9, single_s / spots * 1e9);
+    println!("    Qpd::signals_pair (NF + FF at once): {pair_ns:6.2} ns/spot");
+    println!(
+        "    peer: two Qpd::signals per pair:     {single_ns:6.2} ns/spot  (peer / pair = {:.2})",
+        single_ns / pair_ns
+    );
+}
+
 fn main() {
     let q = Bench::virgo_lab().qpd;
     println!(
@@ -106,6 +136,7 @@ fn main() {
         &plant,
         100,
     );
+    report_pair(&q, &plant, 100);
 
     // A sweep: positions over ±1.5 detector half-sizes, radii 50 um .. 5 mm, in a
     // scrambled order (so branches are not predictable from one call to the next).
@@ -132,6 +163,6 @@ fn main() {
         100,
     );
 
-    println!("  target: <= 8 ns per spot (the plant evaluates two per sample)");
+    println!("  target: <= 7 ns per spot (the plant evaluates two per sample)");
     println!("  reproduce: cargo bench -p bpc-sim --bench erf");
 }

@@ -51,6 +51,8 @@
 
 use std::sync::LazyLock;
 
+use wide::f64x4;
+
 /// Nodes per unit of argument, `1/h`.
 pub const NODES_PER_UNIT: f64 = 2048.0;
 
@@ -190,26 +192,33 @@ impl ErfTable {
 
     /// Four [`Self::half_erf_erfc_steps`] at once, for arguments that the
     /// caller has checked are all below [`ZERO_TAIL_STEPS`]: the same arithmetic
-    /// lane by lane (bit for bit the same results), written as straight-line
-    /// code over four lanes so that the compiler can pair them in SIMD registers.
+    /// lane by lane (bit for bit the same results); see [`Self::half_erf_erfc_x4`].
     #[inline(always)]
     pub fn half_erf_erfc_steps4(self, s: [f64; 4]) -> ([f64; 4], [f64; 4]) {
-        let mut u = [0.0; 4];
-        let mut rows = [&self.rows[0]; 4];
-        for i in 0..4 {
-            let r = s[i] + ROUNDER;
-            u[i] = s[i] - (r - ROUNDER);
-            rows[i] = &self.rows[(r.to_bits() & INDEX_MASK) as usize];
-        }
-        let (mut e, mut c) = ([0.0; 4], [0.0; 4]);
-        for i in 0..4 {
-            let (u, k) = (u[i], &rows[i].c);
-            let u2 = u * u;
-            let p = u * k[0] + u2 * ((k[1] + u * k[2]) + u2 * k[3]);
-            e[i] = rows[i].half_erf + p;
-            c[i] = rows[i].half_erfc - p;
-        }
-        (e, c)
+        let (e, c) = self.half_erf_erfc_x4(f64x4::new(s));
+        (e.to_array(), c.to_array())
+    }
+
+    /// [`Self::half_erf_erfc_steps`] in the four lanes of a SIMD vector, for
+    /// arguments that the caller has checked are all below [`ZERO_TAIL_STEPS`]
+    /// (others give wrong values, never a panic). The rounding to the node, the
+    /// offsets and the quartic run lane-parallel (SSE2 pairs on x86-64) with
+    /// plain `+`, `-`, `*` in the scalar order, so every lane has the bits of the
+    /// scalar function on every machine; only the four row loads are scalar.
+    #[inline(always)]
+    pub fn half_erf_erfc_x4(self, s: f64x4) -> (f64x4, f64x4) {
+        let rounder = f64x4::splat(ROUNDER);
+        let r = s + rounder;
+        let u = s - (r - rounder);
+        let bits = r.to_bits().to_array();
+        let row = |i: usize| &self.rows[(bits[i] & INDEX_MASK) as usize];
+        let rows = [row(0), row(1), row(2), row(3)];
+        let field = |f: fn(&Row) -> f64| f64x4::new(rows.map(f));
+        let (k0, k1) = (field(|r| r.c[0]), field(|r| r.c[1]));
+        let (k2, k3) = (field(|r| r.c[2]), field(|r| r.c[3]));
+        let u2 = u * u;
+        let p = u * k0 + u2 * ((k1 + u * k2) + u2 * k3);
+        (field(|r| r.half_erf) + p, field(|r| r.half_erfc) - p)
     }
 
     /// `erf(x)`, within 1.5 ulp + 4e-18 (see the module doc).
@@ -325,6 +334,32 @@ mod tests {
             let (c, lc) = (t.erfc(x), libm::erfc(x));
             assert!((e - le).abs() <= 4.0 * ulp(le) + 4e-18, "erf({x})");
             assert!((c - lc).abs() <= 4.0 * ulp(lc) + 4e-18, "erfc({x})");
+        }
+    }
+
+    #[test]
+    fn four_lanes_give_the_bits_of_the_scalar_evaluation() {
+        // Arguments across the table (nodes, midpoints, the last row), in
+        // units of the node spacing, four at a time in scrambled lanes.
+        let t = ErfTable::get();
+        let n = 4000;
+        let s: Vec<f64> = (0..n)
+            .map(|i| (i * 7919 % n) as f64 / n as f64 * (ZERO_TAIL_STEPS - 1e-9))
+            .chain([0.0, 0.5, 1.5, ZERO_TAIL_STEPS - 0.5, ZERO_TAIL_STEPS - 1e-9])
+            .chain([0.25, 1e-300, 13312.0])
+            .collect();
+        for lanes in s.chunks_exact(4) {
+            let lanes = [lanes[0], lanes[1], lanes[2], lanes[3]];
+            let (e, c) = t.half_erf_erfc_steps4(lanes);
+            for i in 0..4 {
+                let (se, sc) = t.half_erf_erfc_steps(lanes[i]);
+                assert_eq!(
+                    (e[i].to_bits(), c[i].to_bits()),
+                    (se.to_bits(), sc.to_bits()),
+                    "{}",
+                    lanes[i]
+                );
+            }
         }
     }
 

@@ -34,6 +34,8 @@
 
 use std::f64::consts::PI;
 
+use wide::{f64x2, f64x4};
+
 use super::erf::{ErfTable, NODES_PER_UNIT, ZERO_TAIL_STEPS};
 
 /// How a difference signal is normalised.
@@ -158,6 +160,25 @@ fn interval_fraction(u1: f64, u2: f64, c: f64, w: f64) -> f64 {
     )
 }
 
+/// The segments of a spot in the usual case, from its scaled inner edges `t`
+/// (lanes `[x +, x −, y +, y −]`, see [`Qpd::inner_edges`]): each fraction is
+/// that of `axis_fractions` with `(erf, erfc)/2 = (1/2, 0)` at the outer edges,
+/// `erfc/2 − 0` (which is `erfc/2`) when the segment lies on one side of the
+/// centre, `erf/2 + 1/2` when it contains it.
+#[inline(always)]
+fn usual_segments(erf: ErfTable, t: f64x4) -> QpdSignals {
+    let (e, c) = erf.half_erf_erfc_x4(t.abs());
+    // Lanes whose segment lies beyond its inner edge from the centre: t ≥ 0 for
+    // `+`, t ≤ 0 (−t ≥ 0, negation is exact) for `−`.
+    let one_sided = (t * f64x4::new([1.0, -1.0, 1.0, -1.0])).simd_ge(f64x4::ZERO);
+    let f = one_sided.select(c, e + f64x4::splat(0.5));
+    let [xp, xm, yp, ym] = f.to_array();
+    let segments = f64x4::new([xp, xp, xm, xm]) * f64x4::new([yp, ym, ym, yp]);
+    QpdSignals {
+        segments: segments.to_array(),
+    }
+}
+
 /// The gap-less, small-offset slope `2√(2/π)/w` of a normalised difference, 1/m.
 pub fn gapless_slope_per_m(w_m: f64) -> f64 {
     2.0 * (2.0 / PI).sqrt() / w_m
@@ -202,44 +223,59 @@ impl Qpd {
     }
 
     /// The four segment signals for a spot. A spot well inside the detector
-    /// (the plant's case) costs one branch and four table evaluations; any
-    /// other spot up to eight, axis by axis.
+    /// (the plant's case) costs one branch and four table evaluations, inlined
+    /// into the caller; any other spot up to eight, axis by axis, in a call.
     #[inline]
     pub fn signals(&self, spot: Spot) -> QpdSignals {
         // The fields go in registers: the compiler pairs x with y in SIMD
         // registers, and loading such a pair from a spot in memory as one
         // 16-byte word stalls when the caller stored the fields one by one.
-        self.signals_of(spot.x_m, spot.y_m, spot.wx_m, spot.wy_m)
+        let (cx, cy, wx, wy) = (spot.x_m, spot.y_m, spot.wx_m, spot.wy_m);
+        let (t, usual) = self.inner_edges(cx, cy, wx, wy);
+        if usual {
+            return usual_segments(ErfTable::get(), t);
+        }
+        self.signals_by_axis(cx, cy, wx, wy)
     }
 
-    /// [`Qpd::signals`] of a spot given by its fields.
-    fn signals_of(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> QpdSignals {
+    /// [`Qpd::signals`] of two spots (the bench's near and far field), bit for
+    /// bit the same as two calls, in one pass: one branch for both when both are
+    /// well inside the detector, and the lane arithmetic of the two side by side.
+    #[inline]
+    pub fn signals_pair(&self, first: Spot, second: Spot) -> [QpdSignals; 2] {
         let erf = ErfTable::get();
-        let (a, b) = (self.half_size_m, self.half_gap_m);
-        let k = std::f64::consts::SQRT_2 * NODES_PER_UNIT;
-        let (kx, ky) = (k / wx, k / wy);
-        // The usual case of `axis_fractions` for both axes at once: all outer
-        // edges past the table, all four inner edges in it. One branch, then
-        // four evaluations side by side (the same bits as `axis_fractions`).
-        // Lanes [x inner +, x inner -, y inner +, y inner -].
-        let t = [kx * (b - cx), kx * (-b - cx), ky * (b - cy), ky * (-b - cy)];
-        let s = [t[0].abs(), t[1].abs(), t[2].abs(), t[3].abs()];
-        let usual = (kx * (a - cx.abs()) >= ZERO_TAIL_STEPS)
-            & (ky * (a - cy.abs()) >= ZERO_TAIL_STEPS)
-            & (s[0] < ZERO_TAIL_STEPS)
-            & (s[1] < ZERO_TAIL_STEPS)
-            & (s[2] < ZERO_TAIL_STEPS)
-            & (s[3] < ZERO_TAIL_STEPS);
-        if usual {
-            let (e, c) = erf.half_erf_erfc_steps4(s);
-            let xp = if t[0] >= 0.0 { c[0] - 0.0 } else { e[0] + 0.5 };
-            let xm = if t[1] <= 0.0 { c[1] - 0.0 } else { 0.5 + e[1] };
-            let yp = if t[2] >= 0.0 { c[2] - 0.0 } else { e[2] + 0.5 };
-            let ym = if t[3] <= 0.0 { c[3] - 0.0 } else { 0.5 + e[3] };
-            return QpdSignals {
-                segments: [xp * yp, xp * ym, xm * ym, xm * yp],
-            };
+        let (t1, usual1) = self.inner_edges(first.x_m, first.y_m, first.wx_m, first.wy_m);
+        let (t2, usual2) = self.inner_edges(second.x_m, second.y_m, second.wx_m, second.wy_m);
+        if usual1 & usual2 {
+            return [usual_segments(erf, t1), usual_segments(erf, t2)];
         }
+        [self.signals(first), self.signals(second)]
+    }
+
+    /// The scaled inner edges of a spot's four segments, in units of the erf
+    /// table's node spacing, lanes `[x +, x −, y +, y −]` (`k(b − c)`,
+    /// `k(−b − c)` with `k = √2/w` times the table's scale), and whether the
+    /// spot is in the usual case of [`Qpd::axis_fractions`] on both axes: all
+    /// outer edges past the table (`min(t_outer) = k(a − |c|)`, exactly) and all
+    /// inner edges in it. The same arithmetic as `axis_fractions`, lane-parallel.
+    #[inline(always)]
+    fn inner_edges(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> (f64x4, bool) {
+        let (a, b) = (self.half_size_m, self.half_gap_m);
+        let k = f64x2::splat(std::f64::consts::SQRT_2 * NODES_PER_UNIT) / f64x2::new([wx, wy]);
+        let [kx, ky] = k.to_array();
+        let t = f64x4::new([kx, kx, ky, ky])
+            * (f64x4::new([b, -b, b, -b]) - f64x4::new([cx, cx, cy, cy]));
+        let outer = k * (f64x2::splat(a) - f64x2::new([cx, cy]).abs());
+        let outer_past = outer.simd_ge(f64x2::splat(ZERO_TAIL_STEPS)).to_bitmask();
+        let inner_in = t.abs().simd_lt(f64x4::splat(ZERO_TAIL_STEPS)).to_bitmask();
+        (t, (outer_past << 4 | inner_in) == 0x3f)
+    }
+
+    /// [`Qpd::signals`] of a spot given by its fields, axis by axis: the
+    /// general case, out of line (the usual case does not reach it).
+    #[inline(never)]
+    fn signals_by_axis(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> QpdSignals {
+        let erf = ErfTable::get();
         let (xp, xm) = self.axis_fractions(erf, cx, wx);
         let (yp, ym) = self.axis_fractions(erf, cy, wy);
         QpdSignals {
@@ -503,6 +539,42 @@ mod tests {
         assert!(
             usual > 200 && usual < 700,
             "{usual} of 726 on the fast path"
+        );
+    }
+
+    #[test]
+    fn a_pair_gives_the_bits_of_two_single_calls() {
+        // Near-centre pairs (both on the usual path), and pairs where one or
+        // both spots leave it (near an edge, huge, tiny, far off): every
+        // combination must equal two `signals` calls exactly.
+        let spots: Vec<Spot> = (-30..=30)
+            .flat_map(|i| {
+                let x = i as f64 * 1e-5;
+                [
+                    Spot::round(x, -x, 800e-6),
+                    Spot::round(-x, 0.5 * x, 692e-6),
+                    Spot {
+                        x_m: 0.3 * x,
+                        y_m: x,
+                        wx_m: 40e-6,
+                        wy_m: 3e-3,
+                    },
+                ]
+            })
+            .collect();
+        let mut both_usual = 0;
+        for (i, &first) in spots.iter().enumerate() {
+            let second = spots[(7 * i + 3) % spots.len()];
+            let pair = EOS.signals_pair(first, second);
+            assert_eq!(pair[0].segments, EOS.signals(first).segments, "{first:?}");
+            assert_eq!(pair[1].segments, EOS.signals(second).segments, "{second:?}");
+            let usual = |s: Spot| EOS.inner_edges(s.x_m, s.y_m, s.wx_m, s.wy_m).1;
+            both_usual += usize::from(usual(first) && usual(second));
+        }
+        assert!(
+            both_usual > 20 && both_usual < spots.len() - 20,
+            "{both_usual} of {} pairs on the fast path",
+            spots.len()
         );
     }
 
