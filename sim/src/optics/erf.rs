@@ -81,7 +81,7 @@ const INDEX_MASK: u64 = ROWS as u64 - 1;
 
 /// One node: values and Taylor coefficients (48 bytes).
 #[derive(Debug, Clone, Copy)]
-#[repr(C)]
+#[repr(C, align(64))]
 struct Row {
     /// `erf(x_j)/2`.
     half_erf: f64,

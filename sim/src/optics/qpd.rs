@@ -34,6 +34,7 @@
 
 use std::f64::consts::PI;
 
+use wide::bytemuck::cast;
 use wide::{f64x2, f64x4};
 
 use super::erf::{ErfTable, NODES_PER_UNIT, ZERO_TAIL_STEPS};
@@ -160,22 +161,37 @@ fn interval_fraction(u1: f64, u2: f64, c: f64, w: f64) -> f64 {
     )
 }
 
-/// The segments of a spot in the usual case, from its scaled inner edges `t`
-/// (lanes `[x +, x −, y +, y −]`, see [`Qpd::inner_edges`]): each fraction is
-/// that of `axis_fractions` with `(erf, erfc)/2 = (1/2, 0)` at the outer edges,
-/// `erfc/2 − 0` (which is `erfc/2`) when the segment lies on one side of the
-/// centre, `erf/2 + 1/2` when it contains it.
+/// The scaled inner edges of a spot's segments, in units of the erf table's
+/// node spacing, lanes `[x, y]`: `plus = k(b − c)` (inner edge of the `+`
+/// segment), `minus = k(−b − c)` (of the `−` segment), `k = √2/w` times the
+/// table's scale.
+#[derive(Clone, Copy)]
+struct InnerEdges {
+    plus: f64x2,
+    minus: f64x2,
+}
+
+/// The segments of a spot in the usual case (see [`Qpd::inner_edges`]): each
+/// fraction is that of `axis_fractions` with `(erf, erfc)/2 = (1/2, 0)` at the
+/// outer edges, `erfc/2 − 0` (which is `erfc/2`) when the segment lies on one
+/// side of the centre, `erf/2 + 1/2` when it contains it.
 #[inline(always)]
-fn usual_segments(erf: ErfTable, t: f64x4) -> QpdSignals {
-    let (e, c) = erf.half_erf_erfc_x4(t.abs());
-    // Lanes whose segment lies beyond its inner edge from the centre: t ≥ 0 for
-    // `+`, t ≤ 0 (−t ≥ 0, negation is exact) for `−`.
-    let one_sided = (t * f64x4::new([1.0, -1.0, 1.0, -1.0])).simd_ge(f64x4::ZERO);
-    let f = one_sided.select(c, e + f64x4::splat(0.5));
-    let [xp, xm, yp, ym] = f.to_array();
-    let segments = f64x4::new([xp, xp, xm, xm]) * f64x4::new([yp, ym, ym, yp]);
+fn usual_segments(erf: ErfTable, t: InnerEdges) -> QpdSignals {
+    let s: f64x4 = cast([t.plus.abs(), t.minus.abs()]);
+    let (e, c) = erf.half_erf_erfc_x4(s);
+    let ([e_plus, e_minus], [c_plus, c_minus]): ([f64x2; 2], [f64x2; 2]) = (cast(e), cast(c));
+    // A segment lies beyond its inner edge from the centre when t ≥ 0 for `+`,
+    // t ≤ 0 for `−`.
+    let half = f64x2::splat(0.5);
+    let plus = t.plus.simd_ge(f64x2::ZERO).select(c_plus, e_plus + half);
+    let minus = t.minus.simd_le(f64x2::ZERO).select(c_minus, e_minus + half);
+    // [xp, yp] and [xm, ym] to [xp·yp, xp·ym, xm·ym, xm·yp].
+    let ([xp, yp], [xm, ym]) = (plus.to_array(), minus.to_array());
+    let first = f64x2::splat(xp) * f64x2::new([yp, ym]);
+    let second = f64x2::splat(xm) * f64x2::new([ym, yp]);
+    let ([s1, s2], [s3, s4]) = (first.to_array(), second.to_array());
     QpdSignals {
-        segments: segments.to_array(),
+        segments: [s1, s2, s3, s4],
     }
 }
 
@@ -252,23 +268,24 @@ impl Qpd {
         [self.signals(first), self.signals(second)]
     }
 
-    /// The scaled inner edges of a spot's four segments, in units of the erf
-    /// table's node spacing, lanes `[x +, x −, y +, y −]` (`k(b − c)`,
-    /// `k(−b − c)` with `k = √2/w` times the table's scale), and whether the
-    /// spot is in the usual case of [`Qpd::axis_fractions`] on both axes: all
-    /// outer edges past the table (`min(t_outer) = k(a − |c|)`, exactly) and all
-    /// inner edges in it. The same arithmetic as `axis_fractions`, lane-parallel.
+    /// The scaled inner edges of a spot's segments (see [`InnerEdges`]), and
+    /// whether the spot is in the usual case of [`Qpd::axis_fractions`] on both
+    /// axes: all outer edges past the table (`min(t_outer) = k(a − |c|)`,
+    /// exactly) and all inner edges in it. The same arithmetic as
+    /// `axis_fractions`, the two axes in the two lanes.
     #[inline(always)]
-    fn inner_edges(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> (f64x4, bool) {
+    fn inner_edges(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> (InnerEdges, bool) {
         let (a, b) = (self.half_size_m, self.half_gap_m);
+        let c = f64x2::new([cx, cy]);
         let k = f64x2::splat(std::f64::consts::SQRT_2 * NODES_PER_UNIT) / f64x2::new([wx, wy]);
-        let [kx, ky] = k.to_array();
-        let t = f64x4::new([kx, kx, ky, ky])
-            * (f64x4::new([b, -b, b, -b]) - f64x4::new([cx, cx, cy, cy]));
-        let outer = k * (f64x2::splat(a) - f64x2::new([cx, cy]).abs());
-        let outer_past = outer.simd_ge(f64x2::splat(ZERO_TAIL_STEPS)).to_bitmask();
-        let inner_in = t.abs().simd_lt(f64x4::splat(ZERO_TAIL_STEPS)).to_bitmask();
-        (t, (outer_past << 4 | inner_in) == 0x3f)
+        let plus = k * (f64x2::splat(b) - c);
+        let minus = k * (f64x2::splat(-b) - c);
+        let zero_tail = f64x2::splat(ZERO_TAIL_STEPS);
+        let outer = k * (f64x2::splat(a) - c.abs());
+        let usual = outer.simd_ge(zero_tail)
+            & plus.abs().simd_lt(zero_tail)
+            & minus.abs().simd_lt(zero_tail);
+        (InnerEdges { plus, minus }, usual.to_bitmask() == 0b11)
     }
 
     /// [`Qpd::signals`] of a spot given by its fields, axis by axis: the
