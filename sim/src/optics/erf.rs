@@ -51,7 +51,7 @@
 
 use std::sync::LazyLock;
 
-use wide::f64x4;
+use wide::{f64x4, u64x4};
 
 /// Nodes per unit of argument, `1/h`.
 pub const NODES_PER_UNIT: f64 = 2048.0;
@@ -210,8 +210,8 @@ impl ErfTable {
         let rounder = f64x4::splat(ROUNDER);
         let r = s + rounder;
         let u = s - (r - rounder);
-        let bits = r.to_bits().to_array();
-        let row = |i: usize| &self.rows[(bits[i] & INDEX_MASK) as usize];
+        let bits = (r.to_bits() & u64x4::splat(INDEX_MASK)).to_array();
+        let row = |i: usize| &self.rows[bits[i] as usize];
         let rows = [row(0), row(1), row(2), row(3)];
         let field = |f: fn(&Row) -> f64| f64x4::new(rows.map(f));
         let (k0, k1) = (field(|r| r.c[0]), field(|r| r.c[1]));

@@ -239,14 +239,21 @@ impl Qpd {
     }
 
     /// The four segment signals for a spot. A spot well inside the detector
-    /// (the plant's case) costs one branch and four table evaluations, inlined
-    /// into the caller; any other spot up to eight, axis by axis, in a call.
+    /// (the plant's case) costs one branch and four table evaluations; any other
+    /// spot up to eight, axis by axis.
     #[inline]
     pub fn signals(&self, spot: Spot) -> QpdSignals {
-        // The fields go in registers: the compiler pairs x with y in SIMD
-        // registers, and loading such a pair from a spot in memory as one
-        // 16-byte word stalls when the caller stored the fields one by one.
-        let (cx, cy, wx, wy) = (spot.x_m, spot.y_m, spot.wx_m, spot.wy_m);
+        // The fields go in registers, through a call: the usual case pairs x
+        // with y in SIMD registers, and a caller that holds the spot in memory
+        // (stored field by field) would otherwise have the pair loaded as one
+        // 16-byte word, which stalls on the store forwarding (measured: 25 ns
+        // a spot instead of 12 in `plant_throughput`'s quadrant line).
+        self.signals_of(spot.x_m, spot.y_m, spot.wx_m, spot.wy_m)
+    }
+
+    /// [`Qpd::signals`] of a spot given by its fields.
+    #[inline(never)]
+    fn signals_of(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> QpdSignals {
         let (t, usual) = self.inner_edges(cx, cy, wx, wy);
         if usual {
             return usual_segments(ErfTable::get(), t);
@@ -259,13 +266,28 @@ impl Qpd {
     /// well inside the detector, and the lane arithmetic of the two side by side.
     #[inline]
     pub fn signals_pair(&self, first: Spot, second: Spot) -> [QpdSignals; 2] {
-        let erf = ErfTable::get();
-        let (t1, usual1) = self.inner_edges(first.x_m, first.y_m, first.wx_m, first.wy_m);
-        let (t2, usual2) = self.inner_edges(second.x_m, second.y_m, second.wx_m, second.wy_m);
+        // The fields in registers, as in `signals`.
+        self.signals_pair_of(
+            [first.x_m, first.y_m, first.wx_m, first.wy_m],
+            [second.x_m, second.y_m, second.wx_m, second.wy_m],
+        )
+    }
+
+    /// [`Qpd::signals_pair`] of two spots given by their fields `[x, y, wx, wy]`.
+    #[inline(never)]
+    fn signals_pair_of(&self, first: [f64; 4], second: [f64; 4]) -> [QpdSignals; 2] {
+        let [x1, y1, wx1, wy1] = first;
+        let [x2, y2, wx2, wy2] = second;
+        let (t1, usual1) = self.inner_edges(x1, y1, wx1, wy1);
+        let (t2, usual2) = self.inner_edges(x2, y2, wx2, wy2);
         if usual1 & usual2 {
+            let erf = ErfTable::get();
             return [usual_segments(erf, t1), usual_segments(erf, t2)];
         }
-        [self.signals(first), self.signals(second)]
+        [
+            self.signals_of(x1, y1, wx1, wy1),
+            self.signals_of(x2, y2, wx2, wy2),
+        ]
     }
 
     /// The scaled inner edges of a spot's segments (see [`InnerEdges`]), and
