@@ -20,9 +20,14 @@
 //! found by the add-1.5·2⁵²-and-subtract rounding trick (no float-to-integer
 //! conversion), and `d` is exact. The fine grid is a speed choice: a quartic is a
 //! short dependency chain (degree 6 on `h = 1/128` measured slower); the price is
-//! a 786 kB table (16 384 rows of 48 bytes, padded to a power of two so that a
-//! mask bounds the index), of which a plant touches only the few rows near its
-//! spots' inner edges.
+//! a 1 MB table (16 384 rows, padded to a power of two so that a mask bounds the
+//! index; each row of 48 bytes of data is aligned to its own 64-byte cache line,
+//! so a lookup touches one line), of which a plant touches only the few rows near
+//! its spots' inner edges. [`ErfTable::half_erf_erfc_x4`] evaluates four
+//! arguments in the lanes of a `wide::f64x4` (the quadrant's usual case): the
+//! rounding, the offsets and the quartic lane-parallel, only the row loads
+//! scalar, with the same operations in the same order as the scalar function,
+//! so the same bits on every machine.
 //!
 //! Accuracy (absolute, for every argument):
 //! - truncation: the remainder of the degree-4 Taylor polynomial is
@@ -44,7 +49,8 @@
 //! Tests: `tests` below compare with 50-digit `mpmath` values at 576 arguments in
 //! `[−7, 7]` (nodes of a coarser grid, midpoints between them, the cutoff and
 //! just past it, 6.0, tiny arguments: the fixture `fixtures/mpmath/erf.csv`,
-//! written by `ci/erf_reference.py`) and with `libm` at 200 001 points. The
+//! written by `ci/erf_reference.py`) and with `libm` at 200 001 points, and
+//! check the four-lane evaluation against the scalar one bit for bit. The
 //! quadrant model's tests compare `Qpd::signals` with a `libm` reference (and
 //! check fractions, sums and symmetry by proptest); the benchmark
 //! `sim/benches/erf.rs` measures it against the same computation on `libm`.
@@ -79,7 +85,8 @@ const ROWS: usize = 16_384;
 /// `ROWS - 1`.
 const INDEX_MASK: u64 = ROWS as u64 - 1;
 
-/// One node: values and Taylor coefficients (48 bytes).
+/// One node: values and Taylor coefficients (48 bytes, padded to a 64-byte
+/// cache line).
 #[derive(Debug, Clone, Copy)]
 #[repr(C, align(64))]
 struct Row {

@@ -31,6 +31,15 @@
 //! two `erf` when it contains it. Every segment fraction agrees with the same
 //! formulas on `libm` to ≤ 3e-16 absolute, about two ulps of values near 1, and
 //! far better for small values (tested below).
+//!
+//! The usual case, a spot well inside the detector, needs only the four inner
+//! edges: [`Qpd::signals`] computes them and the check for that case with the
+//! two axes in the two lanes of `wide::f64x2`, evaluates the four edges in the
+//! lanes of one `f64x4` ([`ErfTable::half_erf_erfc_x4`]) and forms the four
+//! products lane-parallel; every operation is the scalar one in the scalar order
+//! (no FMA), so the bits are those of the general formula on every machine.
+//! [`Qpd::signals_pair`] does the bench's two spots (near and far field) in one
+//! call, the same bits as two calls.
 
 use std::f64::consts::PI;
 
@@ -266,18 +275,34 @@ impl Qpd {
     /// well inside the detector, and the lane arithmetic of the two side by side.
     #[inline]
     pub fn signals_pair(&self, first: Spot, second: Spot) -> [QpdSignals; 2] {
-        // The fields in registers, as in `signals`.
+        // The fields in registers, as in `signals` (eight scalar arguments:
+        // an array of them would be passed by reference and loaded in pairs).
         self.signals_pair_of(
-            [first.x_m, first.y_m, first.wx_m, first.wy_m],
-            [second.x_m, second.y_m, second.wx_m, second.wy_m],
+            first.x_m,
+            first.y_m,
+            first.wx_m,
+            first.wy_m,
+            second.x_m,
+            second.y_m,
+            second.wx_m,
+            second.wy_m,
         )
     }
 
-    /// [`Qpd::signals_pair`] of two spots given by their fields `[x, y, wx, wy]`.
+    /// [`Qpd::signals_pair`] of two spots given by their fields.
     #[inline(never)]
-    fn signals_pair_of(&self, first: [f64; 4], second: [f64; 4]) -> [QpdSignals; 2] {
-        let [x1, y1, wx1, wy1] = first;
-        let [x2, y2, wx2, wy2] = second;
+    #[allow(clippy::too_many_arguments)]
+    fn signals_pair_of(
+        &self,
+        x1: f64,
+        y1: f64,
+        wx1: f64,
+        wy1: f64,
+        x2: f64,
+        y2: f64,
+        wx2: f64,
+        wy2: f64,
+    ) -> [QpdSignals; 2] {
         let (t1, usual1) = self.inner_edges(x1, y1, wx1, wy1);
         let (t2, usual2) = self.inner_edges(x2, y2, wx2, wy2);
         if usual1 & usual2 {
