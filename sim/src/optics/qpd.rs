@@ -272,47 +272,25 @@ impl Qpd {
 
     /// [`Qpd::signals`] of two spots (the bench's near and far field), bit for
     /// bit the same as two calls, in one pass: one branch for both when both are
-    /// well inside the detector, and the lane arithmetic of the two side by side.
+    /// well inside the detector, and the lane arithmetic of the two side by side,
+    /// inlined into the caller. Made for a caller that computes the spots in
+    /// registers (as the plant does); one that holds them in memory, stored field
+    /// by field, is better served by two [`Qpd::signals`] (see there).
     #[inline]
     pub fn signals_pair(&self, first: Spot, second: Spot) -> [QpdSignals; 2] {
-        // The fields in registers, as in `signals` (eight scalar arguments:
-        // an array of them would be passed by reference and loaded in pairs).
-        self.signals_pair_of(
-            first.x_m,
-            first.y_m,
-            first.wx_m,
-            first.wy_m,
-            second.x_m,
-            second.y_m,
-            second.wx_m,
-            second.wy_m,
-        )
-    }
-
-    /// [`Qpd::signals_pair`] of two spots given by their fields.
-    #[inline(never)]
-    #[allow(clippy::too_many_arguments)]
-    fn signals_pair_of(
-        &self,
-        x1: f64,
-        y1: f64,
-        wx1: f64,
-        wy1: f64,
-        x2: f64,
-        y2: f64,
-        wx2: f64,
-        wy2: f64,
-    ) -> [QpdSignals; 2] {
-        let (t1, usual1) = self.inner_edges(x1, y1, wx1, wy1);
-        let (t2, usual2) = self.inner_edges(x2, y2, wx2, wy2);
+        let (t1, usual1) = self.inner_edges(first.x_m, first.y_m, first.wx_m, first.wy_m);
+        let (t2, usual2) = self.inner_edges(second.x_m, second.y_m, second.wx_m, second.wy_m);
         if usual1 & usual2 {
             let erf = ErfTable::get();
             return [usual_segments(erf, t1), usual_segments(erf, t2)];
         }
-        [
-            self.signals_of(x1, y1, wx1, wy1),
-            self.signals_of(x2, y2, wx2, wy2),
-        ]
+        self.signals_pair_apart(first, second)
+    }
+
+    /// [`Qpd::signals_pair`] when a spot is not in the usual case: out of line.
+    #[inline(never)]
+    fn signals_pair_apart(&self, first: Spot, second: Spot) -> [QpdSignals; 2] {
+        [self.signals(first), self.signals(second)]
     }
 
     /// The scaled inner edges of a spot's segments (see [`InnerEdges`]), and
