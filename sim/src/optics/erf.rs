@@ -214,18 +214,34 @@ impl ErfTable {
     /// scalar function on every machine; only the four row loads are scalar.
     #[inline(always)]
     pub fn half_erf_erfc_x4(self, s: f64x4) -> (f64x4, f64x4) {
+        let (rows, p) = self.taylor_x4(s);
+        let field = |f: fn(&Row) -> f64| f64x4::new(rows.map(f));
+        (field(|r| r.half_erf) + p, field(|r| r.half_erfc) - p)
+    }
+
+    /// The second half of [`Self::half_erf_erfc_x4`], `erfc(a)/2` alone (the same
+    /// bits), for callers that need no `erf`: it saves the four loads of the
+    /// node values of `erf`.
+    #[inline(always)]
+    pub fn half_erfc_x4(self, s: f64x4) -> f64x4 {
+        let (rows, p) = self.taylor_x4(s);
+        f64x4::new(rows.map(|r| r.half_erfc)) - p
+    }
+
+    /// The rows of the four nodes nearest to `s` (in units of `h`) and the
+    /// Taylor step `p` from them, lane-parallel.
+    #[inline(always)]
+    fn taylor_x4(self, s: f64x4) -> ([&'static Row; 4], f64x4) {
         let rounder = f64x4::splat(ROUNDER);
         let r = s + rounder;
         let u = s - (r - rounder);
         let bits = (r.to_bits() & u64x4::splat(INDEX_MASK)).to_array();
-        let row = |i: usize| &self.rows[bits[i] as usize];
-        let rows = [row(0), row(1), row(2), row(3)];
+        let rows = bits.map(|i| &self.rows[i as usize]);
         let field = |f: fn(&Row) -> f64| f64x4::new(rows.map(f));
         let (k0, k1) = (field(|r| r.c[0]), field(|r| r.c[1]));
         let (k2, k3) = (field(|r| r.c[2]), field(|r| r.c[3]));
         let u2 = u * u;
-        let p = u * k0 + u2 * ((k1 + u * k2) + u2 * k3);
-        (field(|r| r.half_erf) + p, field(|r| r.half_erfc) - p)
+        (rows, u * k0 + u2 * ((k1 + u * k2) + u2 * k3))
     }
 
     /// `erf(x)`, within 1.5 ulp + 4e-18 (see the module doc).

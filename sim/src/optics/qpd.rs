@@ -173,11 +173,30 @@ fn interval_fraction(u1: f64, u2: f64, c: f64, w: f64) -> f64 {
 /// The scaled inner edges of a spot's segments, in units of the erf table's
 /// node spacing, lanes `[x, y]`: `plus = k(b − c)` (inner edge of the `+`
 /// segment), `minus = k(−b − c)` (of the `−` segment), `k = √2/w` times the
-/// table's scale.
+/// table's scale; and which fast path the spot takes.
 #[derive(Clone, Copy)]
 struct InnerEdges {
     plus: f64x2,
     minus: f64x2,
+    /// Bits 0–1: the usual case on axis x, y (see [`Qpd::inner_edges`]); bits
+    /// 2–3: every segment of axis x, y lies beyond its inner edge from the
+    /// centre (`plus ≥ 0`, `minus ≤ 0`: the centre is in the gap).
+    case: u32,
+}
+
+impl InnerEdges {
+    /// Both axes in the usual case.
+    #[inline(always)]
+    fn usual(self) -> bool {
+        self.case & 0b11 == 0b11
+    }
+
+    /// The usual case with the centre in the gap on both axes: every fraction
+    /// is an `erfc/2`.
+    #[inline(always)]
+    fn in_gap(self) -> bool {
+        self.case == 0b1111
+    }
 }
 
 /// The segments of a spot in the usual case (see [`Qpd::inner_edges`]): each
@@ -194,7 +213,23 @@ fn usual_segments(erf: ErfTable, t: InnerEdges) -> QpdSignals {
     let half = f64x2::splat(0.5);
     let plus = t.plus.simd_ge(f64x2::ZERO).select(c_plus, e_plus + half);
     let minus = t.minus.simd_le(f64x2::ZERO).select(c_minus, e_minus + half);
-    // [xp, yp] and [xm, ym] to [xp·yp, xp·ym, xm·ym, xm·yp].
+    segments_of(plus, minus)
+}
+
+/// [`usual_segments`] of a spot whose centre is in the gap on both axes (the
+/// plant's case): every lane takes the `erfc/2` branch, so only that half of
+/// the table evaluation is needed (the same bits).
+#[inline(always)]
+fn in_gap_segments(erf: ErfTable, t: InnerEdges) -> QpdSignals {
+    let s: f64x4 = cast([t.plus.abs(), t.minus.abs()]);
+    let [plus, minus]: [f64x2; 2] = cast(erf.half_erfc_x4(s));
+    segments_of(plus, minus)
+}
+
+/// The four segments from the fractions `plus = [xp, yp]`, `minus = [xm, ym]`:
+/// `[xp·yp, xp·ym, xm·ym, xm·yp]`.
+#[inline(always)]
+fn segments_of(plus: f64x2, minus: f64x2) -> QpdSignals {
     let ([xp, yp], [xm, ym]) = (plus.to_array(), minus.to_array());
     let first = f64x2::splat(xp) * f64x2::new([yp, ym]);
     let second = f64x2::splat(xm) * f64x2::new([ym, yp]);
@@ -263,8 +298,11 @@ impl Qpd {
     /// [`Qpd::signals`] of a spot given by its fields.
     #[inline(never)]
     fn signals_of(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> QpdSignals {
-        let (t, usual) = self.inner_edges(cx, cy, wx, wy);
-        if usual {
+        let t = self.inner_edges(cx, cy, wx, wy);
+        if t.in_gap() {
+            return in_gap_segments(ErfTable::get(), t);
+        }
+        if t.usual() {
             return usual_segments(ErfTable::get(), t);
         }
         self.signals_by_axis(cx, cy, wx, wy)
@@ -278,9 +316,13 @@ impl Qpd {
     /// by field, is better served by two [`Qpd::signals`] (see there).
     #[inline]
     pub fn signals_pair(&self, first: Spot, second: Spot) -> [QpdSignals; 2] {
-        let (t1, usual1) = self.inner_edges(first.x_m, first.y_m, first.wx_m, first.wy_m);
-        let (t2, usual2) = self.inner_edges(second.x_m, second.y_m, second.wx_m, second.wy_m);
-        if usual1 & usual2 {
+        let t1 = self.inner_edges(first.x_m, first.y_m, first.wx_m, first.wy_m);
+        let t2 = self.inner_edges(second.x_m, second.y_m, second.wx_m, second.wy_m);
+        if t1.in_gap() & t2.in_gap() {
+            let erf = ErfTable::get();
+            return [in_gap_segments(erf, t1), in_gap_segments(erf, t2)];
+        }
+        if t1.usual() & t2.usual() {
             let erf = ErfTable::get();
             return [usual_segments(erf, t1), usual_segments(erf, t2)];
         }
@@ -294,12 +336,12 @@ impl Qpd {
     }
 
     /// The scaled inner edges of a spot's segments (see [`InnerEdges`]), and
-    /// whether the spot is in the usual case of [`Qpd::axis_fractions`] on both
-    /// axes: all outer edges past the table (`min(t_outer) = k(a − |c|)`,
-    /// exactly) and all inner edges in it. The same arithmetic as
-    /// `axis_fractions`, the two axes in the two lanes.
+    /// per axis whether it is in the usual case of [`Qpd::axis_fractions`]: both
+    /// outer edges past the table (`min(t_outer) = k(a − |c|)`, exactly) and
+    /// both inner edges in it. The same arithmetic as `axis_fractions`, the two
+    /// axes in the two lanes.
     #[inline(always)]
-    fn inner_edges(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> (InnerEdges, bool) {
+    fn inner_edges(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> InnerEdges {
         let (a, b) = (self.half_size_m, self.half_gap_m);
         let c = f64x2::new([cx, cy]);
         let k = f64x2::splat(std::f64::consts::SQRT_2 * NODES_PER_UNIT) / f64x2::new([wx, wy]);
@@ -310,7 +352,12 @@ impl Qpd {
         let usual = outer.simd_ge(zero_tail)
             & plus.abs().simd_lt(zero_tail)
             & minus.abs().simd_lt(zero_tail);
-        (InnerEdges { plus, minus }, usual.to_bitmask() == 0b11)
+        let beyond = plus.simd_ge(f64x2::ZERO) & minus.simd_le(f64x2::ZERO);
+        InnerEdges {
+            plus,
+            minus,
+            case: usual.to_bitmask() | (usual & beyond).to_bitmask() << 2,
+        }
     }
 
     /// [`Qpd::signals`] of a spot given by its fields, axis by axis: the
@@ -553,11 +600,15 @@ mod tests {
     fn the_fast_paths_give_the_bits_of_the_general_formula() {
         // `signals` takes shortcuts when outer edges are past the table; each
         // must reproduce the four-edge formula of `interval_fraction` exactly.
+        // Positions over the detector, and finer ones in the gap (where the
+        // usual case needs no erf at all).
         let (a, b) = (EOS.half_size_m, EOS.half_gap_m);
-        let mut usual = 0;
-        for i in -60..=60 {
+        let positions = (-60..=60)
+            .map(|i| i as f64 * 70e-6)
+            .chain((-20..=20).map(|i| i as f64 * 5e-6));
+        let (mut usual, mut in_gap) = (0, 0);
+        for x in positions {
             for &w in &[30e-6, 200e-6, 692e-6, 800e-6, 2e-3, 6e-3] {
-                let x = i as f64 * 70e-6;
                 let spot = Spot {
                     x_m: x,
                     y_m: -0.37 * x,
@@ -576,12 +627,14 @@ mod tests {
                 assert_eq!(EOS.signals(spot).segments, general, "{spot:?}");
                 let k = std::f64::consts::SQRT_2 * NODES_PER_UNIT / w;
                 usual += usize::from(k * (a - x.abs()) >= ZERO_TAIL_STEPS);
+                in_gap += usize::from(EOS.inner_edges(x, -0.37 * x, w, 0.9 * w).in_gap());
             }
         }
         assert!(
-            usual > 200 && usual < 700,
-            "{usual} of 726 on the fast path"
+            usual > 300 && usual < 800,
+            "{usual} of 972 on the fast path"
         );
+        assert!(in_gap > 100 && in_gap < usual - 100, "{in_gap} in the gap");
     }
 
     #[test]
@@ -604,19 +657,25 @@ mod tests {
                 ]
             })
             .collect();
-        let mut both_usual = 0;
+        let (mut both_usual, mut both_in_gap) = (0, 0);
         for (i, &first) in spots.iter().enumerate() {
             let second = spots[(7 * i + 3) % spots.len()];
             let pair = EOS.signals_pair(first, second);
             assert_eq!(pair[0].segments, EOS.signals(first).segments, "{first:?}");
             assert_eq!(pair[1].segments, EOS.signals(second).segments, "{second:?}");
-            let usual = |s: Spot| EOS.inner_edges(s.x_m, s.y_m, s.wx_m, s.wy_m).1;
-            both_usual += usize::from(usual(first) && usual(second));
+            let edges = |s: Spot| EOS.inner_edges(s.x_m, s.y_m, s.wx_m, s.wy_m);
+            let (e1, e2) = (edges(first), edges(second));
+            both_usual += usize::from(e1.usual() && e2.usual());
+            both_in_gap += usize::from(e1.in_gap() && e2.in_gap());
         }
         assert!(
             both_usual > 20 && both_usual < spots.len() - 20,
             "{both_usual} of {} pairs on the fast path",
             spots.len()
+        );
+        assert!(
+            both_in_gap > 5 && both_in_gap < both_usual - 5,
+            "{both_in_gap} of {both_usual} usual pairs in the gap"
         );
     }
 
