@@ -27,7 +27,8 @@
 //! arguments in the lanes of a `wide::f64x4` (the quadrant's usual case): the
 //! rounding, the offsets and the quartic lane-parallel, only the row loads
 //! scalar, with the same operations in the same order as the scalar function,
-//! so the same bits on every machine.
+//! so the same bits on every machine ([`ErfTable::half_erfc_x4`] gives the
+//! `erfc` half alone).
 //!
 //! Accuracy (absolute, for every argument):
 //! - truncation: the remainder of the degree-4 Taylor polynomial is

@@ -37,7 +37,10 @@
 //! two axes in the two lanes of `wide::f64x2`, evaluates the four edges in the
 //! lanes of one `f64x4` ([`ErfTable::half_erf_erfc_x4`]) and forms the four
 //! products lane-parallel; every operation is the scalar one in the scalar order
-//! (no FMA), so the bits are those of the general formula on every machine.
+//! (no FMA), so the bits are those of the general formula on every machine. When
+//! the centre is in the gap on both axes (the plant's case) every segment lies
+//! beyond its inner edge, each fraction is an `erfc/2`, and the `erf` half of
+//! the table evaluation is skipped.
 //! [`Qpd::signals_pair`] does the bench's two spots (near and far field) in one
 //! call, the same bits as two calls.
 
