@@ -219,10 +219,7 @@ impl Jitter {
                     |d| Discrete1::new(dofs[d].air_corner_hz, 1.0, dt_s),
                     dofs.map(|s| sigma(s.air_asd)),
                 ),
-                Lags::new(
-                    |d| Discrete1::new(dofs[d].air_corner_hz, 1.0, dt_s),
-                    [1.0; 4],
-                ),
+                Lags::new(|d| Discrete1::new(dofs[d].air_corner_hz, 1.0, dt_s), [1.0; 4]),
             ],
             floor_sigma: dofs.map(|s| sigma(s.floor_asd)),
             outputs: vec![0.0; 4 * resonances.len()],

@@ -354,9 +354,7 @@ impl Plant {
         let tilt = self.piezos.step(volts);
         self.noise.fill_normal(&mut self.gauss);
         self.noise.fill_white(&mut self.drive);
-        let jit = self
-            .jitter
-            .step_with(first_four(&self.gauss, 0), &self.drive);
+        let jit = self.jitter.step_with(first_four(&self.gauss, 0), &self.drive);
         self.stage.advance(self.dt_s);
 
         let jitter = BeamState {
@@ -392,9 +390,11 @@ impl Plant {
             self.config
                 .psd
                 .spot_m(beam.theta_y_rad, beam.theta_x_rad, self.stage.position_m());
-        let psd_v =
-            self.psd_channels
-                .volts(self.config.psd.fractions(u, v), 1.0, first_four(z, 12));
+        let psd_v = self.psd_channels.volts(
+            self.config.psd.fractions(u, v),
+            1.0,
+            first_four(z, 12),
+        );
 
         self.index += 1;
         self.last.insert(PlantSample {

@@ -1021,9 +1021,7 @@ mod tests {
             .enumerate()
             .map(|(i, x)| {
                 let cdf = (x + lim) / (2.0 * lim);
-                (cdf - i as f64 / n)
-                    .abs()
-                    .max((cdf - (i + 1) as f64 / n).abs())
+                (cdf - i as f64 / n).abs().max((cdf - (i + 1) as f64 / n).abs())
             })
             .fold(0.0, f64::max);
         assert!(d < 1.95 / n.sqrt(), "KS distance {d}");
