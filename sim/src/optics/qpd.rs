@@ -31,8 +31,23 @@
 //! two `erf` when it contains it. Every segment fraction agrees with the same
 //! formulas on `libm` to ≤ 3e-16 absolute, about two ulps of values near 1, and
 //! far better for small values (tested below).
+//!
+//! The usual case, a spot well inside the detector, needs only the four inner
+//! edges: [`Qpd::signals`] computes them and the check for that case with the
+//! two axes in the two lanes of `wide::f64x2`, evaluates the four edges in the
+//! lanes of one `f64x4` ([`ErfTable::half_erf_erfc_x4`]) and forms the four
+//! products lane-parallel; every operation is the scalar one in the scalar order
+//! (no FMA), so the bits are those of the general formula on every machine. When
+//! the centre is in the gap on both axes (the plant's case) every segment lies
+//! beyond its inner edge, each fraction is an `erfc/2`, and the `erf` half of
+//! the table evaluation is skipped.
+//! [`Qpd::signals_pair`] does the bench's two spots (near and far field) in one
+//! call, the same bits as two calls.
 
 use std::f64::consts::PI;
+
+use wide::bytemuck::cast;
+use wide::{f64x2, f64x4};
 
 use super::erf::{ErfTable, NODES_PER_UNIT, ZERO_TAIL_STEPS};
 
@@ -158,6 +173,75 @@ fn interval_fraction(u1: f64, u2: f64, c: f64, w: f64) -> f64 {
     )
 }
 
+/// The scaled inner edges of a spot's segments, in units of the erf table's
+/// node spacing, lanes `[x, y]`: `plus = k(b − c)` (inner edge of the `+`
+/// segment), `minus = k(−b − c)` (of the `−` segment), `k = √2/w` times the
+/// table's scale; and which fast path the spot takes.
+#[derive(Clone, Copy)]
+struct InnerEdges {
+    plus: f64x2,
+    minus: f64x2,
+    /// Bits 0–1: the usual case on axis x, y (see [`Qpd::inner_edges`]); bits
+    /// 2–3: every segment of axis x, y lies beyond its inner edge from the
+    /// centre (`plus ≥ 0`, `minus ≤ 0`: the centre is in the gap).
+    case: u32,
+}
+
+impl InnerEdges {
+    /// Both axes in the usual case.
+    #[inline(always)]
+    fn usual(self) -> bool {
+        self.case & 0b11 == 0b11
+    }
+
+    /// The usual case with the centre in the gap on both axes: every fraction
+    /// is an `erfc/2`.
+    #[inline(always)]
+    fn in_gap(self) -> bool {
+        self.case == 0b1111
+    }
+}
+
+/// The segments of a spot in the usual case (see [`Qpd::inner_edges`]): each
+/// fraction is that of `axis_fractions` with `(erf, erfc)/2 = (1/2, 0)` at the
+/// outer edges, `erfc/2 − 0` (which is `erfc/2`) when the segment lies on one
+/// side of the centre, `erf/2 + 1/2` when it contains it.
+#[inline(always)]
+fn usual_segments(erf: ErfTable, t: InnerEdges) -> QpdSignals {
+    let s: f64x4 = cast([t.plus.abs(), t.minus.abs()]);
+    let (e, c) = erf.half_erf_erfc_x4(s);
+    let ([e_plus, e_minus], [c_plus, c_minus]): ([f64x2; 2], [f64x2; 2]) = (cast(e), cast(c));
+    // A segment lies beyond its inner edge from the centre when t ≥ 0 for `+`,
+    // t ≤ 0 for `−`.
+    let half = f64x2::splat(0.5);
+    let plus = t.plus.simd_ge(f64x2::ZERO).select(c_plus, e_plus + half);
+    let minus = t.minus.simd_le(f64x2::ZERO).select(c_minus, e_minus + half);
+    segments_of(plus, minus)
+}
+
+/// [`usual_segments`] of a spot whose centre is in the gap on both axes (the
+/// plant's case): every lane takes the `erfc/2` branch, so only that half of
+/// the table evaluation is needed (the same bits).
+#[inline(always)]
+fn in_gap_segments(erf: ErfTable, t: InnerEdges) -> QpdSignals {
+    let s: f64x4 = cast([t.plus.abs(), t.minus.abs()]);
+    let [plus, minus]: [f64x2; 2] = cast(erf.half_erfc_x4(s));
+    segments_of(plus, minus)
+}
+
+/// The four segments from the fractions `plus = [xp, yp]`, `minus = [xm, ym]`:
+/// `[xp·yp, xp·ym, xm·ym, xm·yp]`.
+#[inline(always)]
+fn segments_of(plus: f64x2, minus: f64x2) -> QpdSignals {
+    let ([xp, yp], [xm, ym]) = (plus.to_array(), minus.to_array());
+    let first = f64x2::splat(xp) * f64x2::new([yp, ym]);
+    let second = f64x2::splat(xm) * f64x2::new([ym, yp]);
+    let ([s1, s2], [s3, s4]) = (first.to_array(), second.to_array());
+    QpdSignals {
+        segments: [s1, s2, s3, s4],
+    }
+}
+
 /// The gap-less, small-offset slope `2√(2/π)/w` of a normalised difference, 1/m.
 pub fn gapless_slope_per_m(w_m: f64) -> f64 {
     2.0 * (2.0 / PI).sqrt() / w_m
@@ -202,44 +286,88 @@ impl Qpd {
     }
 
     /// The four segment signals for a spot. A spot well inside the detector
-    /// (the plant's case) costs one branch and four table evaluations; any
-    /// other spot up to eight, axis by axis.
+    /// (the plant's case) costs one branch and four table evaluations; any other
+    /// spot up to eight, axis by axis.
     #[inline]
     pub fn signals(&self, spot: Spot) -> QpdSignals {
-        // The fields go in registers: the compiler pairs x with y in SIMD
-        // registers, and loading such a pair from a spot in memory as one
-        // 16-byte word stalls when the caller stored the fields one by one.
+        // The fields go in registers, through a call: the usual case pairs x
+        // with y in SIMD registers, and a caller that holds the spot in memory
+        // (stored field by field) would otherwise have the pair loaded as one
+        // 16-byte word, which stalls on the store forwarding (measured: 25 ns
+        // a spot instead of 12 in `plant_throughput`'s quadrant line).
         self.signals_of(spot.x_m, spot.y_m, spot.wx_m, spot.wy_m)
     }
 
     /// [`Qpd::signals`] of a spot given by its fields.
+    #[inline(never)]
     fn signals_of(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> QpdSignals {
-        let erf = ErfTable::get();
-        let (a, b) = (self.half_size_m, self.half_gap_m);
-        let k = std::f64::consts::SQRT_2 * NODES_PER_UNIT;
-        let (kx, ky) = (k / wx, k / wy);
-        // The usual case of `axis_fractions` for both axes at once: all outer
-        // edges past the table, all four inner edges in it. One branch, then
-        // four evaluations side by side (the same bits as `axis_fractions`).
-        // Lanes [x inner +, x inner -, y inner +, y inner -].
-        let t = [kx * (b - cx), kx * (-b - cx), ky * (b - cy), ky * (-b - cy)];
-        let s = [t[0].abs(), t[1].abs(), t[2].abs(), t[3].abs()];
-        let usual = (kx * (a - cx.abs()) >= ZERO_TAIL_STEPS)
-            & (ky * (a - cy.abs()) >= ZERO_TAIL_STEPS)
-            & (s[0] < ZERO_TAIL_STEPS)
-            & (s[1] < ZERO_TAIL_STEPS)
-            & (s[2] < ZERO_TAIL_STEPS)
-            & (s[3] < ZERO_TAIL_STEPS);
-        if usual {
-            let (e, c) = erf.half_erf_erfc_steps4(s);
-            let xp = if t[0] >= 0.0 { c[0] - 0.0 } else { e[0] + 0.5 };
-            let xm = if t[1] <= 0.0 { c[1] - 0.0 } else { 0.5 + e[1] };
-            let yp = if t[2] >= 0.0 { c[2] - 0.0 } else { e[2] + 0.5 };
-            let ym = if t[3] <= 0.0 { c[3] - 0.0 } else { 0.5 + e[3] };
-            return QpdSignals {
-                segments: [xp * yp, xp * ym, xm * ym, xm * yp],
-            };
+        let t = self.inner_edges(cx, cy, wx, wy);
+        if t.in_gap() {
+            return in_gap_segments(ErfTable::get(), t);
         }
+        if t.usual() {
+            return usual_segments(ErfTable::get(), t);
+        }
+        self.signals_by_axis(cx, cy, wx, wy)
+    }
+
+    /// [`Qpd::signals`] of two spots (the bench's near and far field), bit for
+    /// bit the same as two calls, in one pass: one branch for both when both are
+    /// well inside the detector, and the lane arithmetic of the two side by side,
+    /// inlined into the caller. Made for a caller that computes the spots in
+    /// registers (as the plant does); one that holds them in memory, stored field
+    /// by field, is better served by two [`Qpd::signals`] (see there).
+    #[inline]
+    pub fn signals_pair(&self, first: Spot, second: Spot) -> [QpdSignals; 2] {
+        let t1 = self.inner_edges(first.x_m, first.y_m, first.wx_m, first.wy_m);
+        let t2 = self.inner_edges(second.x_m, second.y_m, second.wx_m, second.wy_m);
+        if t1.in_gap() & t2.in_gap() {
+            let erf = ErfTable::get();
+            return [in_gap_segments(erf, t1), in_gap_segments(erf, t2)];
+        }
+        if t1.usual() & t2.usual() {
+            let erf = ErfTable::get();
+            return [usual_segments(erf, t1), usual_segments(erf, t2)];
+        }
+        self.signals_pair_apart(first, second)
+    }
+
+    /// [`Qpd::signals_pair`] when a spot is not in the usual case: out of line.
+    #[inline(never)]
+    fn signals_pair_apart(&self, first: Spot, second: Spot) -> [QpdSignals; 2] {
+        [self.signals(first), self.signals(second)]
+    }
+
+    /// The scaled inner edges of a spot's segments (see [`InnerEdges`]), and
+    /// per axis whether it is in the usual case of [`Qpd::axis_fractions`]: both
+    /// outer edges past the table (`min(t_outer) = k(a − |c|)`, exactly) and
+    /// both inner edges in it. The same arithmetic as `axis_fractions`, the two
+    /// axes in the two lanes.
+    #[inline(always)]
+    fn inner_edges(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> InnerEdges {
+        let (a, b) = (self.half_size_m, self.half_gap_m);
+        let c = f64x2::new([cx, cy]);
+        let k = f64x2::splat(std::f64::consts::SQRT_2 * NODES_PER_UNIT) / f64x2::new([wx, wy]);
+        let plus = k * (f64x2::splat(b) - c);
+        let minus = k * (f64x2::splat(-b) - c);
+        let zero_tail = f64x2::splat(ZERO_TAIL_STEPS);
+        let outer = k * (f64x2::splat(a) - c.abs());
+        let usual = outer.simd_ge(zero_tail)
+            & plus.abs().simd_lt(zero_tail)
+            & minus.abs().simd_lt(zero_tail);
+        let beyond = plus.simd_ge(f64x2::ZERO) & minus.simd_le(f64x2::ZERO);
+        InnerEdges {
+            plus,
+            minus,
+            case: usual.to_bitmask() | (usual & beyond).to_bitmask() << 2,
+        }
+    }
+
+    /// [`Qpd::signals`] of a spot given by its fields, axis by axis: the
+    /// general case, out of line (the usual case does not reach it).
+    #[inline(never)]
+    fn signals_by_axis(&self, cx: f64, cy: f64, wx: f64, wy: f64) -> QpdSignals {
+        let erf = ErfTable::get();
         let (xp, xm) = self.axis_fractions(erf, cx, wx);
         let (yp, ym) = self.axis_fractions(erf, cy, wy);
         QpdSignals {
@@ -475,11 +603,15 @@ mod tests {
     fn the_fast_paths_give_the_bits_of_the_general_formula() {
         // `signals` takes shortcuts when outer edges are past the table; each
         // must reproduce the four-edge formula of `interval_fraction` exactly.
+        // Positions over the detector, and finer ones in the gap (where the
+        // usual case needs no erf at all).
         let (a, b) = (EOS.half_size_m, EOS.half_gap_m);
-        let mut usual = 0;
-        for i in -60..=60 {
+        let positions = (-60..=60)
+            .map(|i| i as f64 * 70e-6)
+            .chain((-20..=20).map(|i| i as f64 * 5e-6));
+        let (mut usual, mut in_gap) = (0, 0);
+        for x in positions {
             for &w in &[30e-6, 200e-6, 692e-6, 800e-6, 2e-3, 6e-3] {
-                let x = i as f64 * 70e-6;
                 let spot = Spot {
                     x_m: x,
                     y_m: -0.37 * x,
@@ -498,11 +630,55 @@ mod tests {
                 assert_eq!(EOS.signals(spot).segments, general, "{spot:?}");
                 let k = std::f64::consts::SQRT_2 * NODES_PER_UNIT / w;
                 usual += usize::from(k * (a - x.abs()) >= ZERO_TAIL_STEPS);
+                in_gap += usize::from(EOS.inner_edges(x, -0.37 * x, w, 0.9 * w).in_gap());
             }
         }
         assert!(
-            usual > 200 && usual < 700,
-            "{usual} of 726 on the fast path"
+            usual > 300 && usual < 800,
+            "{usual} of 972 on the fast path"
+        );
+        assert!(in_gap > 100 && in_gap < usual - 100, "{in_gap} in the gap");
+    }
+
+    #[test]
+    fn a_pair_gives_the_bits_of_two_single_calls() {
+        // Near-centre pairs (both on the usual path), and pairs where one or
+        // both spots leave it (near an edge, huge, tiny, far off): every
+        // combination must equal two `signals` calls exactly.
+        let spots: Vec<Spot> = (-30..=30)
+            .flat_map(|i| {
+                let x = i as f64 * 1e-5;
+                [
+                    Spot::round(x, -x, 800e-6),
+                    Spot::round(-x, 0.5 * x, 692e-6),
+                    Spot {
+                        x_m: 0.3 * x,
+                        y_m: x,
+                        wx_m: 40e-6,
+                        wy_m: 3e-3,
+                    },
+                ]
+            })
+            .collect();
+        let (mut both_usual, mut both_in_gap) = (0, 0);
+        for (i, &first) in spots.iter().enumerate() {
+            let second = spots[(7 * i + 3) % spots.len()];
+            let pair = EOS.signals_pair(first, second);
+            assert_eq!(pair[0].segments, EOS.signals(first).segments, "{first:?}");
+            assert_eq!(pair[1].segments, EOS.signals(second).segments, "{second:?}");
+            let edges = |s: Spot| EOS.inner_edges(s.x_m, s.y_m, s.wx_m, s.wy_m);
+            let (e1, e2) = (edges(first), edges(second));
+            both_usual += usize::from(e1.usual() && e2.usual());
+            both_in_gap += usize::from(e1.in_gap() && e2.in_gap());
+        }
+        assert!(
+            both_usual > 20 && both_usual < spots.len() - 20,
+            "{both_usual} of {} pairs on the fast path",
+            spots.len()
+        );
+        assert!(
+            both_in_gap > 5 && both_in_gap < both_usual - 5,
+            "{both_in_gap} of {both_usual} usual pairs in the gap"
         );
     }
 
