@@ -378,16 +378,11 @@ impl Plant {
 
         let z = &self.gauss;
         let pf = self.faults.qpd_power_factor;
-        let nf_v = self.qpd_channels.volts(
-            self.qpd.signals(self.nf.spot(&beam)).segments,
-            pf,
-            first_four(z, 4),
-        );
-        let ff_v = self.qpd_channels.volts(
-            self.qpd.signals(self.ff.spot(&beam)).segments,
-            pf,
-            first_four(z, 8),
-        );
+        let [nf, ff] = self
+            .qpd
+            .signals_pair(self.nf.spot(&beam), self.ff.spot(&beam));
+        let nf_v = self.qpd_channels.volts(nf.segments, pf, first_four(z, 4));
+        let ff_v = self.qpd_channels.volts(ff.segments, pf, first_four(z, 8));
         let (u, v) =
             self.config
                 .psd
