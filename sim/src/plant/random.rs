@@ -66,6 +66,9 @@
 
 use std::sync::LazyLock;
 
+use wide::bytemuck::cast;
+use wide::{f64x2, u64x2};
+
 /// Number of deviates generated per refill: the unit of the determinism contract.
 pub const BLOCK: usize = 256;
 
@@ -77,6 +80,9 @@ const LAYERS: usize = 256;
 
 /// The low 52 bits of a word: an f64 mantissa.
 const MANTISSA: u64 = (1 << 52) - 1;
+
+/// The bits of 1.0: or-ed onto a 52-bit mantissa, they make a float in [1, 2).
+const ONE_BITS: u64 = 0x3ff0_0000_0000_0000;
 
 /// 2^-53: converts a 53-bit integer into a fraction of one.
 const TWO_POW_MINUS_53: f64 = 1.0 / (1u64 << 53) as f64;
@@ -153,43 +159,57 @@ impl Xoshiro256pp {
     }
 }
 
-/// [`LANES`] xoshiro256++ states in struct-of-arrays form: `s[w][k]` is word `w`
-/// of stream `k`.
-#[derive(Debug, Clone)]
+/// Pairs of lanes per SIMD register: stream `2 h + j` is lane `j` of register `h`.
+const REGS: usize = LANES / 2;
+
+/// [`LANES`] xoshiro256++ states in struct-of-arrays form on SIMD registers:
+/// `s[w][h]` holds word `w` of streams `2 h` and `2 h + 1`.
+#[derive(Debug, Clone, Copy)]
 struct Lanes {
-    s: [[u64; LANES]; 4],
+    s: [[u64x2; REGS]; 4],
+}
+
+/// `x` rotated left by `k` bits in each lane (SSE2 has no vector rotate).
+#[inline(always)]
+fn rotl(x: u64x2, k: u32) -> u64x2 {
+    (x << k) | (x >> (64 - k))
 }
 
 impl Lanes {
     fn from_streams(streams: &[Xoshiro256pp; LANES]) -> Self {
-        let mut s = [[0u64; LANES]; 4];
-        for (k, stream) in streams.iter().enumerate() {
-            for (w, word) in stream.0.iter().enumerate() {
-                s[w][k] = *word;
+        let mut s = [[u64x2::ZERO; REGS]; 4];
+        for (w, regs) in s.iter_mut().enumerate() {
+            for (h, reg) in regs.iter_mut().enumerate() {
+                *reg = u64x2::new([streams[2 * h].0[w], streams[2 * h + 1].0[w]]);
             }
         }
         Lanes { s }
     }
 
-    /// Step all streams once and hand `sink` each stream's output word, stream 0
-    /// first; `sink` is inlined, so the words stay in registers.
+    /// Step all streams once and return their output words (register `h` holds
+    /// streams `2 h` and `2 h + 1`): the scalar step, lane-wise.
     #[inline(always)]
-    fn step(s: &mut [[u64; LANES]; 4], mut sink: impl FnMut(usize, u64)) {
-        let [s0, s1, s2, s3] = s;
-        for k in 0..LANES {
-            let word = s0[k]
-                .wrapping_add(s3[k])
-                .rotate_left(23)
-                .wrapping_add(s0[k]);
-            let t = s1[k] << 17;
-            s2[k] ^= s0[k];
-            s3[k] ^= s1[k];
-            s1[k] ^= s2[k];
-            s0[k] ^= s3[k];
-            s2[k] ^= t;
-            s3[k] = s3[k].rotate_left(45);
-            sink(k, word);
+    fn step(&mut self) -> [u64x2; REGS] {
+        let [s0, s1, s2, s3] = &mut self.s;
+        let mut out = [u64x2::ZERO; REGS];
+        for h in 0..REGS {
+            out[h] = rotl(s0[h] + s3[h], 23) + s0[h];
+            let t = s1[h] << 17;
+            s2[h] ^= s0[h];
+            s3[h] ^= s1[h];
+            s1[h] ^= s2[h];
+            s0[h] ^= s3[h];
+            s2[h] ^= t;
+            s3[h] = rotl(s3[h], 45);
         }
+        out
+    }
+
+    /// [`Lanes::step`] as scalar words, stream 0 first.
+    #[cfg(test)]
+    fn step_words(&mut self) -> [u64; LANES] {
+        let regs = self.step();
+        std::array::from_fn(|k| regs[k / 2].to_array()[k % 2])
     }
 }
 
@@ -213,6 +233,11 @@ struct Ziggurat {
     /// carries the candidate's sign; `accept[i] = accept[LAYERS + i] = x[i+1]`.
     signed_x: [f64; 2 * LAYERS],
     accept: [f64; 2 * LAYERS],
+    /// The same test on the raw word's 52 magnitude bits k, for the SIMD block:
+    /// the candidate is accepted at once exactly when `k < accept_k[sign_layer]`
+    /// (the candidate's magnitude grows with k, so the floating-point test above
+    /// has one threshold per entry; see [`first_rejected`]).
+    accept_k: [u64; 2 * LAYERS],
     /// Per layer `i >= 1`, straight lines bracketing f over the wedge
     /// `x[i+1] <= |x| <= x[i]`, so most wedge tests need no `exp`.
     squeeze: [Squeeze; LAYERS],
@@ -300,6 +325,7 @@ impl Ziggurat {
             accept[i] = x[i + 1];
             accept[LAYERS + i] = x[i + 1];
         }
+        let accept_k = std::array::from_fn(|e| first_rejected(signed_x[e], accept[e]));
         let mut squeeze = [Squeeze::default(); LAYERS];
         for (i, sq) in squeeze.iter_mut().enumerate().skip(1) {
             let (outer, inner) = (x[i], x[i + 1]);
@@ -335,6 +361,7 @@ impl Ziggurat {
             f,
             signed_x,
             accept,
+            accept_k,
             squeeze,
         }
     }
@@ -349,8 +376,7 @@ impl Ziggurat {
     #[inline(always)]
     fn candidate(&self, word: u64) -> (usize, f64, f64) {
         let sign_layer = (word >> 55) as usize;
-        let one_plus = f64::from_bits((word & MANTISSA) | 0x3ff0_0000_0000_0000);
-        let uniform = one_plus - (1.0 - TWO_POW_MINUS_53);
+        let uniform = magnitude_uniform(word & MANTISSA);
         (
             sign_layer & (LAYERS - 1),
             uniform * self.signed_x[sign_layer],
@@ -358,8 +384,9 @@ impl Ziggurat {
         )
     }
 
-    /// The ziggurat for one raw word: the fast path inline, the rest out of line.
-    #[inline(always)]
+    /// The ziggurat for one raw word, scalar: the reference [`Source::block`]
+    /// computes lane-wise (tested bit for bit).
+    #[cfg(test)]
     fn deviate(&self, word: u64, fallback: &mut Xoshiro256pp) -> f64 {
         let (_, x, accept) = self.candidate(word);
         if x.abs() < accept {
@@ -409,6 +436,31 @@ impl Ziggurat {
     }
 }
 
+/// The uniform `(k + 1/2) 2^-52` of the 52-bit magnitude integer `k`, computed
+/// exactly as `(1 + k 2^-52) - (1 - 2^-53)`.
+#[inline(always)]
+fn magnitude_uniform(k: u64) -> f64 {
+    f64::from_bits(k | ONE_BITS) - (1.0 - TWO_POW_MINUS_53)
+}
+
+/// The smallest 52-bit magnitude integer `k` whose candidate `magnitude_uniform(k)
+/// * width` is not accepted by `|x| < accept` (2^52 if none): the candidate is
+/// non-decreasing in k (both IEEE operations are monotone), so the accepted
+/// integers are exactly `0..first_rejected`, found by bisection.
+fn first_rejected(width: f64, accept: f64) -> u64 {
+    let rejected = |k: u64| (magnitude_uniform(k) * width).abs() >= accept;
+    let (mut lo, mut hi) = (0u64, MANTISSA + 1);
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if rejected(mid) {
+            hi = mid;
+        } else {
+            lo = mid + 1;
+        }
+    }
+    lo
+}
+
 static ZIGGURAT: LazyLock<Ziggurat> = LazyLock::new(Ziggurat::new);
 
 /// The generator state proper (without the output buffer, so a block can be
@@ -434,26 +486,53 @@ impl Source {
     }
 
     /// The next block of deviates: generation and the ziggurat's fast path fused in
-    /// one pass, so the raw words never leave registers.
+    /// one pass on SIMD registers (two streams per register), so the raw words
+    /// never leave registers except as the two table indices. Lane-wise this is
+    /// exactly [`Ziggurat::deviate`] (the same IEEE operations in the same order),
+    /// and the rare misses go to [`Ziggurat::slow`] in stream order, so the
+    /// fallback stream is consumed as a scalar loop would consume it.
     fn block(&mut self, out: &mut [f64; BLOCK]) {
         let zig = &*ZIGGURAT;
-        let mut state = self.lanes.s;
+        let mut lanes = self.lanes;
+        let mantissa = u64x2::splat(MANTISSA);
+        let one = u64x2::splat(ONE_BITS);
+        let offset = f64x2::splat(1.0 - TWO_POW_MINUS_53);
         for chunk in out.chunks_exact_mut(LANES) {
-            Lanes::step(&mut state, |k, word| {
-                chunk[k] = zig.deviate(word, &mut self.fallback);
-            });
+            let words = lanes.step();
+            for (pair, word) in chunk.chunks_exact_mut(2).zip(words) {
+                let uniform = cast::<u64x2, f64x2>((word & mantissa) | one) - offset;
+                let w = word.to_array();
+                let [e0, e1] = w.map(|w| (w >> 55) as usize);
+                let x = uniform * f64x2::new([zig.signed_x[e0], zig.signed_x[e1]]);
+                pair.copy_from_slice(x.as_array());
+                let fast0 = (w[0] & MANTISSA) < zig.accept_k[e0];
+                let fast1 = (w[1] & MANTISSA) < zig.accept_k[e1];
+                if !(fast0 & fast1) {
+                    for (slot, (w, fast)) in pair.iter_mut().zip(w.into_iter().zip([fast0, fast1]))
+                    {
+                        if !fast {
+                            *slot = zig.slow(w, &mut self.fallback);
+                        }
+                    }
+                }
+            }
         }
-        self.lanes.s = state;
+        self.lanes = lanes;
     }
 }
 
-/// The buffered block (its own type so `Debug` does not print 256 numbers).
-#[derive(Clone)]
-struct Block([f64; BLOCK]);
+/// Room in front of the buffered block for the unread end of the previous one,
+/// so a slice that straddles a block edge is still contiguous.
+const SPILL: usize = BLOCK;
 
-impl std::fmt::Debug for Block {
+/// The buffer: `[SPILL..]` is the current block, `[..SPILL]` the spill room (its
+/// own type so `Debug` does not print 512 numbers).
+#[derive(Clone)]
+struct Buf([f64; SPILL + BLOCK]);
+
+impl std::fmt::Debug for Buf {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "Block([f64; {BLOCK}])")
+        write!(f, "Buf([f64; {}])", SPILL + BLOCK)
     }
 }
 
@@ -473,23 +552,35 @@ impl BlockSource for Source {
 #[derive(Debug, Clone)]
 struct Buffered<S> {
     source: S,
-    block: Block,
-    /// Index of the next unread deviate in `block`; [`BLOCK`] when it is used up.
+    buf: Buf,
+    /// Index in `buf` of the next unread deviate, in `SPILL..=SPILL + BLOCK`
+    /// (`SPILL + BLOCK` when the block is used up).
     next: usize,
+    /// Scratch for [`Buffered::take`] of more than a block (never needed by the plant).
+    large: Vec<f64>,
 }
 
 impl<S: BlockSource> Buffered<S> {
     fn new(source: S) -> Self {
         Buffered {
             source,
-            block: Block([0.0; BLOCK]),
-            next: BLOCK,
+            buf: Buf([0.0; SPILL + BLOCK]),
+            next: SPILL + BLOCK,
+            large: Vec::new(),
         }
+    }
+
+    /// Generate the next block into the block part of the buffer.
+    fn refill(&mut self) {
+        let block: &mut [f64; BLOCK] = (&mut self.buf.0[SPILL..])
+            .try_into()
+            .expect("the block part is BLOCK long");
+        self.source.block(block);
     }
 
     #[inline]
     fn one(&mut self) -> f64 {
-        match self.block.0.get(self.next) {
+        match self.buf.0.get(self.next) {
             Some(&x) => {
                 self.next += 1;
                 x
@@ -501,13 +592,46 @@ impl<S: BlockSource> Buffered<S> {
     #[cold]
     #[inline(never)]
     fn refill_and_take(&mut self) -> f64 {
-        self.source.block(&mut self.block.0);
-        self.next = 1;
-        self.block.0[0]
+        self.refill();
+        self.next = SPILL + 1;
+        self.buf.0[SPILL]
+    }
+
+    /// The next `n` deviates as one slice, without copying them out: the same
+    /// numbers as `n` calls of [`Buffered::one`].
+    #[inline]
+    fn take(&mut self, n: usize) -> &[f64] {
+        let start = self.next;
+        if n <= SPILL + BLOCK - start {
+            self.next = start + n;
+            &self.buf.0[start..start + n]
+        } else {
+            self.take_across(n)
+        }
+    }
+
+    /// [`Buffered::take`] past the end of the block: the unread rest moves into
+    /// the spill room just before the block, a fresh block is generated behind
+    /// it, and the slice spans both.
+    #[inline(never)]
+    fn take_across(&mut self, n: usize) -> &[f64] {
+        if n > BLOCK {
+            let mut large = std::mem::take(&mut self.large);
+            large.resize(n, 0.0);
+            self.fill(&mut large);
+            self.large = large;
+            return &self.large;
+        }
+        let left = SPILL + BLOCK - self.next;
+        let start = SPILL - left;
+        self.buf.0.copy_within(self.next.., start);
+        self.refill();
+        self.next = start + n;
+        &self.buf.0[start..start + n]
     }
 
     fn fill(&mut self, out: &mut [f64]) {
-        let buffered = &self.block.0[self.next..];
+        let buffered = &self.buf.0[self.next..];
         let n = buffered.len().min(out.len());
         out[..n].copy_from_slice(&buffered[..n]);
         self.next += n;
@@ -519,9 +643,9 @@ impl<S: BlockSource> Buffered<S> {
         }
         let rest = blocks.into_remainder();
         if !rest.is_empty() {
-            self.source.block(&mut self.block.0);
-            rest.copy_from_slice(&self.block.0[..rest.len()]);
-            self.next = rest.len();
+            self.refill();
+            rest.copy_from_slice(&self.buf.0[SPILL..SPILL + rest.len()]);
+            self.next = SPILL + rest.len();
         }
     }
 }
@@ -538,16 +662,25 @@ struct WhiteSource {
 const WHITE_SCALE: f64 = 3.464_101_615_137_754_6 / 4_294_967_296.0;
 
 impl BlockSource for WhiteSource {
+    /// Per register of two words `(w0, w1)`, the 32-bit halves read as `i32` in
+    /// the order low w0, high w0, low w1, high w1 (on big-endian targets the
+    /// halves are swapped first, so the order is the same everywhere) and
+    /// converted two at a time.
     fn block(&mut self, out: &mut [f64; BLOCK]) {
-        let mut state = self.lanes.s;
-        let half = |h: u32| (f64::from(h as i32) + 0.5) * WHITE_SCALE;
+        let mut lanes = self.lanes;
+        let half = f64x2::splat(0.5);
+        let scale = f64x2::splat(WHITE_SCALE);
+        let convert = |h: u64x2| (f64x2::from_i32x4_lower2(cast(h)) + half) * scale;
         for chunk in out.chunks_exact_mut(2 * LANES) {
-            Lanes::step(&mut state, |k, word| {
-                chunk[2 * k] = half(word as u32);
-                chunk[2 * k + 1] = half((word >> 32) as u32);
-            });
+            let words = lanes.step();
+            for (quad, word) in chunk.chunks_exact_mut(4).zip(words) {
+                #[cfg(target_endian = "big")]
+                let word = rotl(word, 32);
+                quad[..2].copy_from_slice(convert(word).as_array());
+                quad[2..].copy_from_slice(convert(word.unpack_hi(word)).as_array());
+            }
         }
-        self.lanes.s = state;
+        self.lanes = lanes;
     }
 }
 
@@ -602,6 +735,24 @@ impl Noise {
     pub fn fill_white(&mut self, out: &mut [f64]) {
         self.white.fill(out);
     }
+
+    /// The next `n` standard normal deviates as a slice, without copying: the
+    /// same numbers as [`Noise::fill_normal`] of `n` would give (the sequence is
+    /// shared with [`Noise::normal`] and [`Noise::fill_normal`]). Cheapest for
+    /// small `n` (up to [`BLOCK`] the slice lies in the buffer, contiguous even
+    /// across a block edge; beyond, a scratch vector is filled).
+    #[inline]
+    pub fn normals(&mut self, n: usize) -> &[f64] {
+        self.gauss.take(n)
+    }
+
+    /// The next `n` deviates of the white drive as a slice, without copying: the
+    /// same numbers as [`Noise::fill_white`] of `n` would give, on the same
+    /// terms as [`Noise::normals`].
+    #[inline]
+    pub fn whites(&mut self, n: usize) -> &[f64] {
+        self.white.take(n)
+    }
 }
 
 #[cfg(test)]
@@ -639,9 +790,7 @@ mod tests {
         let mut source = Source::new(seed);
         let mut words = [0u64; BLOCK];
         for step in 0..BLOCK / LANES {
-            Lanes::step(&mut source.lanes.s, |k, word| {
-                words[step * LANES + k] = word
-            });
+            words[step * LANES..(step + 1) * LANES].copy_from_slice(&source.lanes.step_words());
         }
         let mut reference = Xoshiro256PlusPlus::seed_from_u64(seed);
         for lane in 0..LANES {
@@ -657,6 +806,63 @@ mod tests {
         }
         // The fallback is the fifth jumped stream.
         assert_eq!(source.fallback.next_u64(), reference.next_u64());
+    }
+
+    /// Scalar copies of a source's streams: lane `k` and the fallback.
+    fn scalar_streams(seed: u64) -> ([Xoshiro256pp; LANES], Xoshiro256pp) {
+        let mut stream = Xoshiro256pp::from_seed(seed);
+        let lanes = std::array::from_fn(|_| {
+            let lane = stream.clone();
+            stream.jump();
+            lane
+        });
+        (lanes, stream)
+    }
+
+    // The SIMD block is the scalar algorithm lane by lane: position p from stream
+    // p mod 4 through `Ziggurat::deviate`, misses drawing on the fallback in
+    // position order. 64 blocks hold about 250 wedge misses and a few tail draws.
+    #[test]
+    fn simd_blocks_equal_the_scalar_ziggurat_over_scalar_streams() {
+        let seed = 123;
+        let got = sample(seed, 64 * BLOCK);
+        let (mut lanes, mut fallback) = scalar_streams(seed);
+        let zig = &*ZIGGURAT;
+        let mut misses = 0;
+        let want: Vec<f64> = (0..64 * BLOCK)
+            .map(|p| {
+                let word = lanes[p % LANES].next_u64();
+                let (_, x, accept) = zig.candidate(word);
+                misses += usize::from(x.abs() >= accept);
+                zig.deviate(word, &mut fallback)
+            })
+            .collect();
+        assert!(misses > 100, "only {misses} slow-path draws");
+        assert!(got.iter().any(|x| x.abs() > zig.r()), "no tail draw");
+        assert_eq!(bits(&got), bits(&want));
+    }
+
+    // The white block likewise: stream k's word at step t gives positions
+    // 8t + 2k (low half) and 8t + 2k + 1 (high half) as (h as i32 + 1/2) sqrt12/2^32.
+    // The white streams are the four jumps after the Gaussian fallback.
+    #[test]
+    fn simd_white_blocks_equal_the_scalar_formula_over_scalar_streams() {
+        let seed = 321;
+        let got = white(seed, 4 * BLOCK + 8);
+        let (_, mut stream) = scalar_streams(seed);
+        let mut lanes: [Xoshiro256pp; LANES] = std::array::from_fn(|_| {
+            stream.jump();
+            stream.clone()
+        });
+        let half = |h: u32| (f64::from(h as i32) + 0.5) * WHITE_SCALE;
+        let mut want = Vec::new();
+        while want.len() < got.len() {
+            for lane in &mut lanes {
+                let word = lane.next_u64();
+                want.extend([half(word as u32), half((word >> 32) as u32)]);
+            }
+        }
+        assert_eq!(bits(&got), bits(&want));
     }
 
     // The stream is part of the plant's contract (recorded runs replay from their
@@ -741,6 +947,57 @@ mod tests {
         assert_eq!(a.normal().to_bits(), b.normal().to_bits());
     }
 
+    // Slices of every length class: small ones that straddle block edges (16 and
+    // 18 are the plant's; 256 / 16 is whole but 256 / 18 is not), none, exactly a
+    // block, a block plus one (the scratch path), interleaved with the other calls.
+    const TAKES: [usize; 14] = [16, 18, 0, 255, 1, 256, 16, 257, 3, 18, 600, 16, 100, 18];
+
+    #[test]
+    fn normals_slices_give_the_same_stream_as_one_by_one() {
+        let total = 12 * BLOCK;
+        let mut one_by_one = Noise::new(17);
+        let reference: Vec<u64> = (0..total).map(|_| one_by_one.normal().to_bits()).collect();
+        let mut noise = Noise::new(17);
+        let mut got = Vec::new();
+        for (i, &n) in TAKES.iter().cycle().enumerate() {
+            if got.len() + n + 5 > total {
+                break;
+            }
+            let slice = noise.normals(n);
+            assert_eq!(slice.len(), n);
+            got.extend_from_slice(slice);
+            match i % 3 {
+                0 => got.push(noise.normal()),
+                1 => {
+                    let mut buf = [0.0; 5];
+                    noise.fill_normal(&mut buf);
+                    got.extend(buf);
+                }
+                _ => {}
+            }
+        }
+        assert!(got.len() > 8 * BLOCK);
+        assert_eq!(bits(&got), reference[..got.len()]);
+    }
+
+    #[test]
+    fn whites_slices_give_the_same_stream_as_fill_white() {
+        let total = 12 * BLOCK;
+        let reference = bits(&white(23, total));
+        let mut noise = Noise::new(23);
+        let mut got = Vec::new();
+        for &n in TAKES.iter().cycle() {
+            if got.len() + n > total {
+                break;
+            }
+            got.extend_from_slice(noise.whites(n));
+            // Gaussian draws do not move the white sequence.
+            noise.normals(7);
+        }
+        assert!(got.len() > 8 * BLOCK);
+        assert_eq!(bits(&got), reference[..got.len()]);
+    }
+
     #[test]
     fn a_clone_continues_identically() {
         let mut original = Noise::new(11);
@@ -768,6 +1025,29 @@ mod tests {
                 (layer - area).abs() < 1e-12 * area,
                 "layer {i}: area {layer} vs {area}"
             );
+        }
+    }
+
+    // The integer thresholds decide exactly as the floating-point test: at every
+    // entry the last accepted integer passes |x| < accept and the first rejected
+    // one fails it (monotonicity does the rest). The top layer (accept width 0)
+    // accepts nothing at once; every other entry accepts most of its integers.
+    #[test]
+    fn integer_accept_thresholds_match_the_floating_point_test() {
+        let z = &*ZIGGURAT;
+        for e in 0..2 * LAYERS {
+            let k = z.accept_k[e];
+            let x = |k: u64| magnitude_uniform(k) * z.signed_x[e];
+            if e % LAYERS == LAYERS - 1 {
+                assert_eq!(k, 0, "top layer");
+                continue;
+            }
+            assert!(
+                k > MANTISSA / 2 && k <= MANTISSA,
+                "entry {e}: threshold {k}"
+            );
+            assert!(x(k - 1).abs() < z.accept[e], "entry {e}: {k} - 1 rejected");
+            assert!(x(k).abs() >= z.accept[e], "entry {e}: {k} accepted");
         }
     }
 
@@ -1021,7 +1301,9 @@ mod tests {
             .enumerate()
             .map(|(i, x)| {
                 let cdf = (x + lim) / (2.0 * lim);
-                (cdf - i as f64 / n).abs().max((cdf - (i + 1) as f64 / n).abs())
+                (cdf - i as f64 / n)
+                    .abs()
+                    .max((cdf - (i + 1) as f64 / n).abs())
             })
             .fold(0.0, f64::max);
         assert!(d < 1.95 / n.sqrt(), "KS distance {d}");
