@@ -1,7 +1,14 @@
-//! Cost of the plant's Gaussian deviates: `Noise::normal` one at a time in a serial
-//! loop (how the plant consumes them) and `Noise::fill_normal` in bulk, each against
-//! the named peer, `rand_distr::StandardNormal` over one `Xoshiro256PlusPlus`,
-//! measured in the same run.
+//! Cost of the plant's two noise sequences, each against a named peer measured in
+//! the same run:
+//!
+//! - Gaussian deviates (`Noise::normal`, `fill_normal`, `normals`) against
+//!   `rand_distr::StandardNormal` over one `rand_xoshiro::Xoshiro256PlusPlus`;
+//! - the white drive (`Noise::fill_white`, `whites`) against `rand`'s
+//!   `Uniform::new(-√3, √3)` over one `Xoshiro256PlusPlus` (the same distribution).
+//!
+//! Each is timed in bulk (4096 per call) and in the plant's pattern (16 Gaussians
+//! and 18 white deviates per sample, by slice and by copy into a fixed buffer).
+//! Best of several runs: the machine may be shared.
 //!
 //! Reproduce: `cargo bench -p bpc-sim --bench noise`
 
@@ -10,83 +17,146 @@ use std::time::Instant;
 
 use bpc_sim::plant::random::Noise;
 use rand::SeedableRng;
+use rand::distr::Uniform;
 use rand_distr::{Distribution, StandardNormal};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
-/// Best of `runs` timings of `f`, in seconds.
-fn best_of<F: FnMut() -> f64>(runs: usize, mut f: F) -> f64 {
-    (0..runs).map(|_| f()).fold(f64::INFINITY, f64::min)
+/// Deviates per timed run.
+const N: usize = 8_000_000;
+/// Timed runs per case; the best is reported.
+const RUNS: usize = 7;
+
+/// Best of [`RUNS`] timings of `run` (which produces [`N`] deviates), in ns per deviate.
+fn ns_per<F: FnMut()>(mut run: F) -> f64 {
+    (0..RUNS)
+        .map(|_| {
+            let t = Instant::now();
+            run();
+            t.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min)
+        / N as f64
+        * 1e9
+}
+
+/// The peer's loop, in bulk and per sample alike (it has no buffering).
+fn peer_fill<D: Distribution<f64>>(rng: &mut Xoshiro256PlusPlus, out: &mut [f64], dist: &D) {
+    for slot in out.iter_mut() {
+        *slot = dist.sample(rng);
+    }
+}
+
+fn row(what: &str, ours: f64, peer: f64) {
+    println!(
+        "  {what:<38} {ours:6.3} ns/deviate   peer {peer:6.3}   (peer / ours = {:5.2})",
+        peer / ours
+    );
 }
 
 fn main() {
-    let n = 20_000_000usize;
-    let runs = 5;
+    let mut noise = Noise::new(1);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+    let mut big = vec![0.0f64; 4096];
+    let rounds = N / big.len();
 
-    // Serial: one deviate per call, each folded into an xor of its bits (a float
-    // sum would time the adder's 4-cycle latency instead of the generator, and a
-    // `black_box` per deviate would force the generator's state through memory).
-    let serial_s = best_of(runs, || {
-        let mut noise = Noise::new(1);
-        let t = Instant::now();
+    let normal = StandardNormal;
+    let sqrt3 = 3f64.sqrt();
+    let white = Uniform::new(-sqrt3, sqrt3).expect("a valid range");
+
+    println!("Gaussian deviates, {N} per run (best of {RUNS})");
+    // Serial: one deviate per call, folded into an xor of its bits (a float sum
+    // would time the adder's latency, a `black_box` per deviate the state's trip
+    // through memory).
+    let ours = ns_per(|| {
         let mut acc = 0u64;
-        for _ in 0..n {
+        for _ in 0..N {
             acc ^= noise.normal().to_bits();
         }
         black_box(acc);
-        t.elapsed().as_secs_f64()
     });
-    let peer_serial_s = best_of(runs, || {
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
-        let t = Instant::now();
+    let peer = ns_per(|| {
         let mut acc = 0u64;
-        for _ in 0..n {
-            let x: f64 = StandardNormal.sample(&mut rng);
+        for _ in 0..N {
+            let x: f64 = normal.sample(&mut rng);
             acc ^= x.to_bits();
         }
         black_box(acc);
-        t.elapsed().as_secs_f64()
     });
-
-    // Bulk: fill a 4096-deviate slice repeatedly.
-    let mut buf = vec![0.0f64; 4096];
-    let rounds = n / buf.len();
-    let bulk_s = best_of(runs, || {
-        let mut noise = Noise::new(1);
-        let t = Instant::now();
+    row("Noise::normal, serial loop", ours, peer);
+    let ours = ns_per(|| {
         for _ in 0..rounds {
-            noise.fill_normal(&mut buf);
-            black_box(&mut buf);
+            noise.fill_normal(&mut big);
+            black_box(&mut big);
         }
-        t.elapsed().as_secs_f64()
     });
-    let peer_bulk_s = best_of(runs, || {
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
-        let t = Instant::now();
+    let peer = ns_per(|| {
         for _ in 0..rounds {
-            for slot in buf.iter_mut() {
-                *slot = StandardNormal.sample(&mut rng);
+            peer_fill(&mut rng, &mut big, &normal);
+            black_box(&mut big);
+        }
+    });
+    row("Noise::fill_normal, 4096 at once", ours, peer);
+    let mut g = [0.0f64; 16];
+    let peer_16 = ns_per(|| {
+        for _ in 0..N / 16 {
+            peer_fill(&mut rng, &mut g, &normal);
+            black_box(&mut g);
+        }
+    });
+    let ours = ns_per(|| {
+        for _ in 0..N / 16 {
+            black_box(noise.normals(16));
+        }
+    });
+    row("Noise::normals(16) (plant, by slice)", ours, peer_16);
+    let ours = ns_per(|| {
+        for _ in 0..N / 16 {
+            noise.fill_normal(black_box(&mut g));
+            black_box(&mut g);
+        }
+    });
+    row("Noise::fill_normal into [f64; 16]", ours, peer_16);
+
+    println!("White drive (uniform, unit variance), {N} per run (best of {RUNS})");
+    let ours = ns_per(|| {
+        for _ in 0..rounds {
+            noise.fill_white(&mut big);
+            black_box(&mut big);
+        }
+    });
+    let peer = ns_per(|| {
+        for _ in 0..rounds {
+            peer_fill(&mut rng, &mut big, &white);
+            black_box(&mut big);
+        }
+    });
+    row("Noise::fill_white, 4096 at once", ours, peer);
+    let mut w = vec![0.0f64; 18];
+    let n18 = N / 18;
+    let scale = N as f64 / (18 * n18) as f64;
+    let peer_18 = scale
+        * ns_per(|| {
+            for _ in 0..n18 {
+                peer_fill(&mut rng, &mut w, &white);
+                black_box(&mut w);
             }
-            black_box(&mut buf);
-        }
-        t.elapsed().as_secs_f64()
-    });
-
-    let per = |s: f64, count: usize| s / count as f64 * 1e9;
-    let bulk_n = rounds * buf.len();
-    println!("Gaussian deviates, {n} per run (best of {runs})");
-    println!(
-        "  Noise::normal, serial loop:        {:6.2} ns/deviate   peer {:6.2} ns/deviate  (peer / ours = {:.2})",
-        per(serial_s, n),
-        per(peer_serial_s, n),
-        peer_serial_s / serial_s
-    );
-    println!(
-        "  Noise::fill_normal, 4096 at once:  {:6.2} ns/deviate   peer {:6.2} ns/deviate  (peer / ours = {:.2})",
-        per(bulk_s, bulk_n),
-        per(peer_bulk_s, bulk_n),
-        peer_bulk_s / bulk_s
-    );
-    println!("  peer: rand_distr::StandardNormal over rand_xoshiro::Xoshiro256PlusPlus");
-    println!("  target: <= 1.2 ns/deviate");
+        });
+    let ours = scale
+        * ns_per(|| {
+            for _ in 0..n18 {
+                black_box(noise.whites(18));
+            }
+        });
+    row("Noise::whites(18) (plant, by slice)", ours, peer_18);
+    let ours = scale
+        * ns_per(|| {
+            for _ in 0..n18 {
+                noise.fill_white(black_box(&mut w));
+                black_box(&mut w);
+            }
+        });
+    row("Noise::fill_white into 18", ours, peer_18);
+    println!("  peers: rand_distr::StandardNormal and rand::distr::Uniform(-√3, √3),");
+    println!("         each over rand_xoshiro::Xoshiro256PlusPlus");
     println!("  reproduce: cargo bench -p bpc-sim --bench noise");
 }
