@@ -3,8 +3,8 @@
 //! # Why it exists
 //!
 //! The virtual bench's plant must run at least 1000x real time at 10 kHz (at most
-//! 100 ns per sample) and draws about 30 standard normal deviates per sample, so
-//! the deviates are a large share of its budget. `rand_distr::StandardNormal` over
+//! 100 ns per sample) and draws 16 standard normal deviates and 18 white-drive
+//! deviates per sample, so the deviates are a large share of its budget. `rand_distr::StandardNormal` over
 //! one xoshiro256++ makes every draw wait for the previous step of the one state
 //! chain and runs a generic ziggurat per call. This module generates deviates in
 //! blocks, from several independent state chains, with a ziggurat fused into the
@@ -27,6 +27,14 @@
 //! jump ahead, is a scalar fallback that feeds only the rare slow path (below). In
 //! a block, the raw word at position p comes from stream p mod 4.
 //!
+//! Streams 0 and 1 are stepped side by side on one SIMD register (`wide::u64x2`:
+//! SSE2 on x86-64, a scalar fallback elsewhere; rotates as two shifts and an or),
+//! streams 2 and 3 as plain scalars. The split is for speed alone (on SSE2 the
+//! vector step is bound by the three vector ports and the scalar one runs on the
+//! integer ports beside it: about 0.52 ns per word here against 0.68 for four
+//! vector lanes and 0.8 for four scalar ones); the words are exactly those of the
+//! scalar algorithm.
+//!
 //! A counter-based generator was considered and rejected: the cheap ones
 //! (wyrand-style Weyl counters with one multiply) are not in xoshiro's class of
 //! statistical evidence, and the strong ones (SplitMix64 itself, Philox) cost more
@@ -39,7 +47,10 @@
 //! (bit 63), a layer (bits 55..63) and a uniform magnitude (bits 0..52: the 52-bit
 //! integer k gives (k + 1/2) 2^-52, a grid symmetric about 1/2 that never hits 0
 //! or 1). About 98.5 % of draws are accepted by one multiply and one compare
-//! against the layer's inner width. The rest go out of line: the exact wedge test
+//! against the layer's inner width; the block loop makes that compare on the
+//! integer k against a per-entry threshold found by bisection at table time, which
+//! decides exactly as the floating-point compare (the candidate grows
+//! monotonically with k; tested at every threshold). The rest go out of line: the exact wedge test
 //! against f for the upper layers, or Marsaglia's exact tail method (a = -ln(U1)/r,
 //! b = -ln(U2), accept when 2b > a^2) beyond r = 3.654... for the base layer; a
 //! rejected candidate is replaced by a fresh one from the fallback stream. Most
@@ -56,10 +67,16 @@
 //! Deviates are produced in blocks of [`BLOCK`]: position p of every block comes
 //! from the same stream, and the fallback stream is consumed in block order.
 //! [`Noise::normal`] pops from a buffered block and [`Noise::fill_normal`] drains
-//! it and then generates whole blocks in place, so the stream depends only on the
-//! seed, never on how it is consumed: any mix of `normal()` and `fill_normal` calls
-//! of any lengths yields the same numbers as `normal()` alone, and a `Clone`
-//! continues exactly where the original is. All arithmetic is IEEE-754 f64 with
+//! it and then generates whole blocks in place, and [`Noise::normals`] hands out
+//! the next n deviates as a slice of the buffer (no copy; a slice that straddles
+//! a block edge is made contiguous by moving the old block's unread end into a
+//! spill room just before the new block), so the stream depends only on the
+//! seed, never on how it is consumed: any mix of `normal()`, `fill_normal` and
+//! `normals` calls of any lengths yields the same numbers as `normal()` alone,
+//! and a `Clone` continues exactly where the original is. The white drive
+//! ([`Noise::fill_white`], [`Noise::whites`]) has the same contract on its own
+//! four streams (the four jumps after the Gaussian fallback), two deviates per
+//! word. All arithmetic is IEEE-754 f64 with
 //! no fused multiply-adds (Rust never contracts `a * b + c`), and `exp`, `ln` and
 //! `erfc` come from the pure-Rust `libm` crate rather than the platform's C
 //! library, so the stream is bit-identical on every machine.
@@ -657,10 +674,12 @@ struct WhiteSource {
 const WHITE_SCALE: f64 = 3.464_101_615_137_754_6 / 4_294_967_296.0;
 
 impl BlockSource for WhiteSource {
-    /// Per register of two words `(w0, w1)`, the 32-bit halves read as `i32` in
-    /// the order low w0, high w0, low w1, high w1 (on big-endian targets the
-    /// halves are swapped first, so the order is the same everywhere) and
-    /// converted two at a time.
+    /// Per step, streams 0 and 1 on their register and streams 2 and 3 packed
+    /// into one: per register of two words `(w0, w1)` the 32-bit halves are read
+    /// as `i32` in the order low w0, high w0, low w1, high w1 (on big-endian
+    /// targets the halves are swapped first, so the order is the same everywhere)
+    /// and converted two at a time (exact: every `i32` and every `i32 + ½` is an
+    /// f64, so only the final multiply rounds, as in the scalar formula).
     fn block(&mut self, out: &mut [f64; BLOCK]) {
         let mut lanes = self.lanes;
         let half = f64x2::splat(0.5);
@@ -680,8 +699,8 @@ impl BlockSource for WhiteSource {
 }
 
 /// Seeded noise source: standard normal deviates ([`Noise::normal`],
-/// [`Noise::fill_normal`]) and a unit-variance white drive for shaping filters
-/// ([`Noise::fill_white`]), two sequences that each depend only on the seed (see
+/// [`Noise::fill_normal`], [`Noise::normals`]) and a unit-variance white drive for
+/// shaping filters ([`Noise::fill_white`], [`Noise::whites`]), two sequences that each depend only on the seed (see
 /// the module doc for the generators and the contract).
 #[derive(Debug, Clone)]
 pub struct Noise {
