@@ -767,6 +767,14 @@ impl Noise {
     pub fn whites(&mut self, n: usize) -> &[f64] {
         self.white.take(n)
     }
+
+    /// [`Noise::normals`] of `normals` and [`Noise::whites`] of `whites` at once,
+    /// for a caller that needs both slices together (each alone borrows the whole
+    /// generator); the same numbers as the two calls.
+    #[inline]
+    pub fn normals_and_whites(&mut self, normals: usize, whites: usize) -> (&[f64], &[f64]) {
+        (self.gauss.take(normals), self.white.take(whites))
+    }
 }
 
 #[cfg(test)]
@@ -1010,6 +1018,17 @@ mod tests {
         }
         assert!(got.len() > 8 * BLOCK);
         assert_eq!(bits(&got), reference[..got.len()]);
+    }
+
+    #[test]
+    fn normals_and_whites_match_the_separate_slices() {
+        let (mut both, mut apart) = (Noise::new(29), Noise::new(29));
+        for _ in 0..40 {
+            let (g, w) = both.normals_and_whites(16, 18);
+            let (g, w) = (bits(g), bits(w));
+            assert_eq!(g, bits(apart.normals(16)));
+            assert_eq!(w, bits(apart.whites(18)));
+        }
     }
 
     #[test]
