@@ -262,11 +262,6 @@ pub struct Plant {
     qpd_channels: Channels,
     psd_channels: Channels,
     noise: Noise,
-    /// The standard normal deviates of one sample, drawn together: the four
-    /// jitter floors, then the NF, FF and PSD channels.
-    gauss: [f64; GAUSS_DEVIATES],
-    /// The white drive of the shaped jitter components of one sample.
-    drive: Vec<f64>,
     jitter: Jitter,
     piezos: Piezos,
     stage: Stage,
@@ -284,7 +279,6 @@ impl Plant {
             .ok_or_else(|| NoPlant(bench.name.clone()))?;
         let dt_s = 1.0 / config.rate_hz;
         let jitter = Jitter::new(&config.jitter, dt_s);
-        let drive = vec![0.0; jitter.drive_deviates()];
         Ok(Plant {
             qpd: bench.qpd,
             nf: PathOptics::new(bench, &bench.nf),
@@ -293,8 +287,6 @@ impl Plant {
             qpd_channels: config.qpd_front_end.channels(config.rate_hz),
             psd_channels: config.psd_front_end.channels(config.rate_hz),
             noise: Noise::new(seed),
-            gauss: [0.0; GAUSS_DEVIATES],
-            drive,
             jitter,
             piezos: Piezos::new(
                 [config.pzt1.x, config.pzt1.y, config.pzt2.x, config.pzt2.y],
@@ -352,11 +344,15 @@ impl Plant {
     /// kept as [`Plant::last`]).
     pub fn step(&mut self, volts: PiezoVolts) -> &PlantSample {
         let tilt = self.piezos.step(volts);
-        self.noise.fill_normal(&mut self.gauss);
-        self.noise.fill_white(&mut self.drive);
-        let jit = self
-            .jitter
-            .step_with(first_four(&self.gauss, 0), &self.drive);
+        // One sample's deviates, read in place: the Gaussian ones (the four jitter
+        // floors, then the NF, FF and PSD channels) and the jitter's white drive.
+        let (gauss, drive) = self
+            .noise
+            .normals_and_whites(GAUSS_DEVIATES, self.jitter.drive_deviates());
+        let z: &[f64; GAUSS_DEVIATES] = gauss
+            .try_into()
+            .expect("normals_and_whites returns as many as asked");
+        let jit = self.jitter.step_with(first_four(z, 0), drive);
         self.stage.advance(self.dt_s);
 
         let jitter = BeamState {
@@ -376,7 +372,6 @@ impl Plant {
             theta_x_rad: jitter.theta_x_rad + atx + off.theta_x_rad,
         };
 
-        let z = &self.gauss;
         let pf = self.faults.qpd_power_factor;
         let [nf, ff] = self
             .qpd
