@@ -75,7 +75,9 @@ impl Channels {
         let g = self.volts_per_fraction * power_factor;
         let mut out = [0.0; N];
         for ((o, f), z) in out.iter_mut().zip(fractions).zip(z) {
-            let signal_v = g * f.max(0.0);
+            // A select, not `f64::max` (whose NaN rule costs a blend); NaN > 0 is
+            // false, so a NaN fraction gives 0 either way.
+            let signal_v = g * if f > 0.0 { f } else { 0.0 };
             let var = self.shot_var_v2_per_v * signal_v + self.electronic_var_v2;
             *o = signal_v + var.sqrt() * z;
         }
