@@ -1,10 +1,12 @@
-//! The plant's one source of randomness: seeded, portable, fast Gaussian noise.
+//! The plant's one source of randomness: seeded, portable, fast Gaussian noise,
+//! and a cheaper unit-variance white drive for its shaping filters.
 //!
 //! # Why it exists
 //!
 //! The virtual bench's plant must run at least 1000x real time at 10 kHz (at most
-//! 100 ns per sample) and draws 16 standard normal deviates and 18 white-drive
-//! deviates per sample, so the deviates are a large share of its budget. `rand_distr::StandardNormal` over
+//! 100 ns per sample) and draws 16 standard normal deviates and 20 white-drive
+//! deviates per sample (virgo-lab bench), so the deviates are a large share of
+//! its budget. `rand_distr::StandardNormal` over
 //! one xoshiro256++ makes every draw wait for the previous step of the one state
 //! chain and runs a generic ziggurat per call. This module generates deviates in
 //! blocks, from several independent state chains, with a ziggurat fused into the
