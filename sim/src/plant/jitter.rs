@@ -131,15 +131,19 @@ impl Lags {
 }
 
 /// Four exactly discretised band-passes (see [`Discrete2::band_pass`]) stepped
-/// together, in state coordinates where the output is the second state
-/// (`x₁ ← c₁ x₁`: the band-pass output matrix is `[0, c₁]`) and the input is the
-/// unscaled deviate (`Γ ← σ Γ`). Unused lanes have zero coefficients and stay at
-/// rest (output exactly 0).
+/// together, each as its transfer function in transposed direct form II (four
+/// multiplies a step where the state-space form needs six), with the input
+/// scaled to the unscaled deviate (`b ← σ b`). Unused lanes have zero
+/// coefficients and stay at rest (output exactly 0).
 #[derive(Debug, Clone, Copy, Default)]
 struct ResonancePacket {
-    phi: [[[f64; 4]; 2]; 2],
-    gamma: [[f64; 4]; 2],
-    state: [[f64; 4]; 2],
+    b0: [f64; 4],
+    b1: [f64; 4],
+    /// `−a₁` and `−a₂` of the denominator `1 + a₁ z⁻¹ + a₂ z⁻²`.
+    minus_a1: [f64; 4],
+    minus_a2: [f64; 4],
+    s1: [f64; 4],
+    s2: [f64; 4],
 }
 
 impl ResonancePacket {
@@ -147,18 +151,19 @@ impl ResonancePacket {
     /// on `lane`.
     fn set(&mut self, lane: usize, bp: &Discrete2, sigma: f64) {
         let (phi, gamma, c) = bp.coefficients();
-        assert!(
-            c[0] == 0.0 && c[1] != 0.0,
-            "a band-pass observes its second state"
-        );
-        // x' = S x with S = diag(1, c₁): Φ' = S Φ S⁻¹, Γ' = σ S Γ.
-        let k = c[1];
-        self.phi[0][0][lane] = phi[0][0];
-        self.phi[0][1][lane] = phi[0][1] / k;
-        self.phi[1][0][lane] = phi[1][0] * k;
-        self.phi[1][1][lane] = phi[1][1];
-        self.gamma[0][lane] = sigma * gamma[0];
-        self.gamma[1][lane] = sigma * k * gamma[1];
+        // The output after a step is y = C x' = C (Φ x + Γ u), so
+        // H(z) = C (I − Φ z⁻¹)⁻¹ Γ = (b₀ + b₁ z⁻¹) / (1 + a₁ z⁻¹ + a₂ z⁻²) with
+        // a₁ = −tr Φ, a₂ = det Φ, b₀ = C Γ and b₁ = C M Γ, M = [[−φ₁₁, φ₀₁], [φ₁₀, −φ₀₀]]
+        // (the adjugate of I − Φ z⁻¹, less its identity part).
+        let cg = c[0] * gamma[0] + c[1] * gamma[1];
+        let mg = [
+            -phi[1][1] * gamma[0] + phi[0][1] * gamma[1],
+            phi[1][0] * gamma[0] - phi[0][0] * gamma[1],
+        ];
+        self.b0[lane] = sigma * cg;
+        self.b1[lane] = sigma * (c[0] * mg[0] + c[1] * mg[1]);
+        self.minus_a1[lane] = phi[0][0] + phi[1][1];
+        self.minus_a2[lane] = -(phi[0][0] * phi[1][1] - phi[0][1] * phi[1][0]);
     }
 
     #[inline]
@@ -167,14 +172,13 @@ impl ResonancePacket {
         reason = "lane-wise update of struct-of-arrays state"
     )]
     fn step(&mut self, z: &[f64; 4]) -> [f64; 4] {
+        let mut y = [0.0; 4];
         for i in 0..4 {
-            let [x0, x1] = [self.state[0][i], self.state[1][i]];
-            self.state[0][i] =
-                self.phi[0][0][i] * x0 + self.phi[0][1][i] * x1 + self.gamma[0][i] * z[i];
-            self.state[1][i] =
-                self.phi[1][0][i] * x0 + self.phi[1][1][i] * x1 + self.gamma[1][i] * z[i];
+            y[i] = self.b0[i] * z[i] + self.s1[i];
+            self.s1[i] = self.b1[i] * z[i] + self.minus_a1[i] * y[i] + self.s2[i];
+            self.s2[i] = self.minus_a2[i] * y[i];
         }
-        self.state[1]
+        y
     }
 }
 
@@ -260,7 +264,7 @@ impl Jitter {
         for p in &self.resonances {
             for lane in 0..4 {
                 let mut q = *p;
-                q.state = [[0.0; 4]; 2];
+                (q.s1, q.s2) = ([0.0; 4], [0.0; 4]);
                 let mut z = [0.0; 4];
                 z[lane] = 1.0;
                 worst = worst.max(ratio(|| {
