@@ -167,10 +167,6 @@ impl ResonancePacket {
     }
 
     #[inline]
-    #[expect(
-        clippy::needless_range_loop,
-        reason = "lane-wise update of struct-of-arrays state"
-    )]
     fn step(&mut self, z: &[f64; 4]) -> [f64; 4] {
         let mut y = [0.0; 4];
         for i in 0..4 {
