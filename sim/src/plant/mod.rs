@@ -4,7 +4,8 @@
 //! done over the wire recovers the model's own parameters. Per sample, in order:
 //! 1. the piezo commands (volts, held over the period: a DAC) drive the four
 //!    mirror axes ([`piezo`]);
-//! 2. the input jitter of the four DOFs advances ([`jitter`]);
+//! 2. the input jitter of the four DOFs advances ([`jitter`]): Gaussian floors,
+//!    and shaped components driven by the white drive of [`random::Noise`];
 //! 3. the beam at the reference plane is jitter + actuation: a mirror tilt `α`
 //!    deflects the beam by `k·α` (`k` = 2), Pzt1 `l` before Pzt2, Pzt2 `z2` before
 //!    the reference plane, so per plane `x = k(α1 (l + z2) + α2 z2)` and
@@ -21,7 +22,14 @@
 //! sample `n` is applied over `[t_n, t_{n+1})` and first seen in sample `n+1`:
 //! one sample of delay, as on a real synchronous DSP loop.
 //!
-//! Same configuration + same seed ⇒ bit-identical samples.
+//! Same configuration + same seed ⇒ bit-identical samples, on every machine:
+//! the deviates depend only on the seed, and the arithmetic is plain IEEE
+//! `+ − × ÷ √` (no fused multiply-add), with `libm` for the rest.
+//!
+//! Speed: `cargo bench -p bpc-sim --bench plant_throughput` (≥ 1000× real time at
+//! 10 kHz on one core is the target). The banks of [`jitter::Jitter`] and
+//! [`piezo::Piezos`], the in-place deviates and the quadrant fast paths exist for
+//! it.
 
 pub mod jitter;
 pub mod lti;
