@@ -13,43 +13,6 @@ use std::time::Instant;
 use bpc_sim::bench::Bench;
 use bpc_sim::optics::qpd::{Qpd, QpdSignals, Spot};
 
-/// The peer: the quadrant response as it was computed with `libm`, skipping
-/// `erfc` beyond 6 (where it is below 2.2e-17).
-mod peer {
-    use super::{Qpd, QpdSignals, Spot};
-
-    fn erfc_abs(t: f64) -> f64 {
-        if t >= 6.0 { 0.0 } else { libm::erfc(t) }
-    }
-
-    fn interval_fraction(u1: f64, u2: f64, c: f64, w: f64) -> f64 {
-        let k = std::f64::consts::SQRT_2 / w;
-        let (t1, t2) = (k * (u1 - c), k * (u2 - c));
-        if t1 >= 0.0 {
-            0.5 * (erfc_abs(t1) - erfc_abs(t2))
-        } else if t2 <= 0.0 {
-            0.5 * (erfc_abs(-t2) - erfc_abs(-t1))
-        } else {
-            0.5 * (libm::erf(t2) - libm::erf(t1))
-        }
-    }
-
-    pub fn signals(q: &Qpd, s: Spot) -> QpdSignals {
-        let (a, b) = (q.half_size_m, q.half_gap_m);
-        let (xp, xm) = (
-            interval_fraction(b, a, s.x_m, s.wx_m),
-            interval_fraction(-a, -b, s.x_m, s.wx_m),
-        );
-        let (yp, ym) = (
-            interval_fraction(b, a, s.y_m, s.wy_m),
-            interval_fraction(-a, -b, s.y_m, s.wy_m),
-        );
-        QpdSignals {
-            segments: [xp * yp, xp * ym, xm * ym, xm * yp],
-        }
-    }
-}
-
 /// Seconds for one pass of all of `spots` through `f`, `rounds` times.
 fn run(spots: &[Spot], rounds: usize, f: &impl Fn(Spot) -> QpdSignals) -> f64 {
     let t = Instant::now();
@@ -64,7 +27,7 @@ fn run(spots: &[Spot], rounds: usize, f: &impl Fn(Spot) -> QpdSignals) -> f64 {
 fn report(name: &str, q: &Qpd, spots: &[Spot], rounds: usize) {
     let calls = (spots.len() * rounds) as f64;
     let fast = |s| q.signals(s);
-    let peer = |s| peer::signals(q, s);
+    let peer = |s| q.signals_on_libm(s);
     // Warm both (the table is built on first use), then alternate short runs
     // (a few ms each) of the two and keep the best of each: on a busy machine the
     // best run is the one the other processes left alone, and alternating keeps
@@ -163,6 +126,6 @@ fn main() {
         100,
     );
 
-    println!("  target: <= 7 ns per spot (the plant evaluates two per sample)");
+    println!("  context: the plant evaluates two spots per sample within its 100 ns budget (plant_throughput)");
     println!("  reproduce: cargo bench -p bpc-sim --bench erf");
 }

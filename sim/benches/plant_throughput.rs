@@ -14,7 +14,7 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use bpc_sim::bench::Bench;
-use bpc_sim::optics::qpd::{Qpd, Spot};
+use bpc_sim::optics::qpd::Spot;
 use bpc_sim::plant::Plant;
 use bpc_sim::plant::jitter::Jitter;
 use bpc_sim::plant::random::Noise;
@@ -40,25 +40,6 @@ fn best_ns(mut f: impl FnMut(usize)) -> f64 {
     best
 }
 
-/// Segment fractions of a spot computed directly on `libm` (the peer of the
-/// plant's table-driven erf): `½[erf(√2(u₂−c)/w) − erf(√2(u₁−c)/w)]` per edge pair.
-fn libm_signals(qpd: &Qpd, spot: Spot) -> [f64; 4] {
-    let fraction = |u1: f64, u2: f64, c: f64, w: f64| {
-        let k = std::f64::consts::SQRT_2 / w;
-        0.5 * (libm::erf(k * (u2 - c)) - libm::erf(k * (u1 - c)))
-    };
-    let (a, b) = (qpd.half_size_m, qpd.half_gap_m);
-    let (xp, xm) = (
-        fraction(b, a, spot.x_m, spot.wx_m),
-        fraction(-a, -b, spot.x_m, spot.wx_m),
-    );
-    let (yp, ym) = (
-        fraction(b, a, spot.y_m, spot.wy_m),
-        fraction(-a, -b, spot.y_m, spot.wy_m),
-    );
-    [xp * yp, xp * ym, xm * ym, xm * yp]
-}
-
 fn main() {
     let bench = Bench::virgo_lab();
     let rate_hz = bench.plant.as_ref().expect("virgo-lab has a plant").rate_hz;
@@ -81,8 +62,8 @@ fn main() {
     });
     let libm_qpd_ns = best_ns(|i| {
         let (nf, ff) = spots(i);
-        black_box(libm_signals(&qpd, black_box(nf)));
-        black_box(libm_signals(&qpd, black_box(ff)));
+        black_box(qpd.signals_on_libm(black_box(nf)));
+        black_box(qpd.signals_on_libm(black_box(ff)));
     });
 
     let config = bench.plant.as_ref().expect("virgo-lab has a plant");

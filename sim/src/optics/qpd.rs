@@ -285,6 +285,38 @@ impl Qpd {
         )
     }
 
+    /// The four segment signals computed the straightforward way: each interval
+    /// fraction from `libm`'s erf (or erfc in a tail, where erf would cancel),
+    /// `erfc` taken as 0 beyond 6 (below 2.2e-17). Without the table, about twice
+    /// as slow as [`Qpd::signals`]: the reference its tests compare with and the
+    /// peer its benchmarks measure against.
+    pub fn signals_on_libm(&self, spot: Spot) -> QpdSignals {
+        let erfc_abs = |t: f64| if t >= 6.0 { 0.0 } else { libm::erfc(t) };
+        let fraction = |u1: f64, u2: f64, c: f64, w: f64| {
+            let k = std::f64::consts::SQRT_2 / w;
+            let (t1, t2) = (k * (u1 - c), k * (u2 - c));
+            if t1 >= 0.0 {
+                0.5 * (erfc_abs(t1) - erfc_abs(t2))
+            } else if t2 <= 0.0 {
+                0.5 * (erfc_abs(-t2) - erfc_abs(-t1))
+            } else {
+                0.5 * (libm::erf(t2) - libm::erf(t1))
+            }
+        };
+        let (a, b) = (self.half_size_m, self.half_gap_m);
+        let (xp, xm) = (
+            fraction(b, a, spot.x_m, spot.wx_m),
+            fraction(-a, -b, spot.x_m, spot.wx_m),
+        );
+        let (yp, ym) = (
+            fraction(b, a, spot.y_m, spot.wy_m),
+            fraction(-a, -b, spot.y_m, spot.wy_m),
+        );
+        QpdSignals {
+            segments: [xp * yp, xp * ym, xm * ym, xm * yp],
+        }
+    }
+
     /// The four segment signals for a spot. A spot well inside the detector
     /// (the plant's case) costs one branch and four table evaluations; any other
     /// spot up to eight, axis by axis.
@@ -526,33 +558,6 @@ mod tests {
         }
     }
 
-    /// The reference: the quadrant response as computed before the table, on
-    /// `libm`, skipping `erfc` beyond 6 (below 2.2e-17 there).
-    fn reference_signals(q: Qpd, s: Spot) -> [f64; 4] {
-        let erfc_abs = |t: f64| if t >= 6.0 { 0.0 } else { libm::erfc(t) };
-        let fraction = |u1: f64, u2: f64, c: f64, w: f64| {
-            let k = std::f64::consts::SQRT_2 / w;
-            let (t1, t2) = (k * (u1 - c), k * (u2 - c));
-            if t1 >= 0.0 {
-                0.5 * (erfc_abs(t1) - erfc_abs(t2))
-            } else if t2 <= 0.0 {
-                0.5 * (erfc_abs(-t2) - erfc_abs(-t1))
-            } else {
-                0.5 * (libm::erf(t2) - libm::erf(t1))
-            }
-        };
-        let (a, b) = (q.half_size_m, q.half_gap_m);
-        let (xp, xm) = (
-            fraction(b, a, s.x_m, s.wx_m),
-            fraction(-a, -b, s.x_m, s.wx_m),
-        );
-        let (yp, ym) = (
-            fraction(b, a, s.y_m, s.wy_m),
-            fraction(-a, -b, s.y_m, s.wy_m),
-        );
-        [xp * yp, xp * ym, xm * ym, xm * yp]
-    }
-
     #[test]
     fn signals_agree_with_the_libm_reference_on_every_segment() {
         // Positions from the centre through the gap and the edges to far off
@@ -581,7 +586,7 @@ mod tests {
                         wy_m: wy,
                     };
                     let fast = EOS.signals(spot).segments;
-                    let reference = reference_signals(EOS, spot);
+                    let reference = EOS.signals_on_libm(spot).segments;
                     for (f, r) in fast.iter().zip(reference) {
                         let d = (f - r).abs();
                         assert!(d <= 3e-16, "{spot:?}: {fast:?} vs {reference:?}");
@@ -690,7 +695,7 @@ mod tests {
         let x = EOS.half_size_m + 5.0 * w / std::f64::consts::SQRT_2;
         let spot = Spot::round(x, 0.0, w);
         let fast = EOS.signals(spot).segments;
-        let reference = reference_signals(EOS, spot);
+        let reference = EOS.signals_on_libm(spot).segments;
         assert!(fast[0] > 0.0 && fast[0] < 1e-11);
         for (f, r) in fast.iter().zip(reference) {
             assert!(
