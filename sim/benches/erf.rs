@@ -126,6 +126,8 @@ fn main() {
         100,
     );
 
-    println!("  context: the plant evaluates two spots per sample within its 100 ns budget (plant_throughput)");
+    println!(
+        "  context: the plant evaluates two spots per sample within its 100 ns budget (plant_throughput)"
+    );
     println!("  reproduce: cargo bench -p bpc-sim --bench erf");
 }
