@@ -352,19 +352,29 @@ mod tests {
         }
     }
 
-    /// Sample variance of each DOF.
-    fn sample_variances(specs: &JitterSpecs, dt: f64, n: usize, seed: u64) -> [f64; 4] {
+    /// `n` samples of the four DOFs, after the filters have forgotten their zero
+    /// start.
+    fn settled(specs: &JitterSpecs, dt: f64, n: usize, seed: u64) -> Vec<[f64; 4]> {
         let mut g = Jitter::new(specs, dt);
         let mut noise = Noise::new(seed);
-        // Let the filters forget their zero start.
         for _ in 0..n / 10 {
             g.step(&mut noise);
         }
-        let xs: Vec<[f64; 4]> = (0..n).map(|_| g.step(&mut noise)).collect();
-        std::array::from_fn(|d| {
-            let mean = xs.iter().map(|x| x[d]).sum::<f64>() / n as f64;
-            xs.iter().map(|x| (x[d] - mean).powi(2)).sum::<f64>() / n as f64
-        })
+        (0..n).map(|_| g.step(&mut noise)).collect()
+    }
+
+    /// Second and fourth central moments of DOF `d`.
+    fn moments(xs: &[[f64; 4]], d: usize) -> (f64, f64) {
+        let n = xs.len() as f64;
+        let mean = xs.iter().map(|x| x[d]).sum::<f64>() / n;
+        let m = |k: i32| xs.iter().map(|x| (x[d] - mean).powi(k)).sum::<f64>() / n;
+        (m(2), m(4))
+    }
+
+    /// Sample variance of each DOF.
+    fn sample_variances(specs: &JitterSpecs, dt: f64, n: usize, seed: u64) -> [f64; 4] {
+        let xs = settled(specs, dt, n, seed);
+        std::array::from_fn(|d| moments(&xs, d).0)
     }
 
     /// Each DOF within `tol_each` of its expected variance (a wrong lane or DOF
@@ -471,16 +481,9 @@ mod tests {
 
     /// Sample excess kurtosis of each DOF.
     fn excess_kurtosis(specs: &JitterSpecs, dt: f64, n: usize, seed: u64) -> [f64; 4] {
-        let mut g = Jitter::new(specs, dt);
-        let mut noise = Noise::new(seed);
-        for _ in 0..n / 10 {
-            g.step(&mut noise);
-        }
-        let xs: Vec<[f64; 4]> = (0..n).map(|_| g.step(&mut noise)).collect();
+        let xs = settled(specs, dt, n, seed);
         std::array::from_fn(|d| {
-            let mean = xs.iter().map(|x| x[d]).sum::<f64>() / n as f64;
-            let m2 = xs.iter().map(|x| (x[d] - mean).powi(2)).sum::<f64>() / n as f64;
-            let m4 = xs.iter().map(|x| (x[d] - mean).powi(4)).sum::<f64>() / n as f64;
+            let (m2, m4) = moments(&xs, d);
             m4 / (m2 * m2) - 3.0
         })
     }
