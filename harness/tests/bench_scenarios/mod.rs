@@ -24,7 +24,7 @@ use bpc_sim::bench::Bench;
 use bpc_sim::plant::PlantFaults;
 use bpc_sim::theory::Theory;
 use bpc_sim::virtual_bench::shell::{
-    BenchCommand, ShellError, ShellOptions, ShellStats, run, run_controlled,
+    BenchCommand, ShellError, ShellOptions, ShellStats, run_controlled,
 };
 use bpc_sim::virtual_bench::{BenchOptions, ClockMode, PiezoDriver, VirtualBench};
 use tokio::sync::oneshot;
@@ -127,19 +127,24 @@ pub async fn park_mirrors<B: CanBus>(dac: &mut DacDriver<B>) {
     }
 }
 
-/// The running shell's task.
-pub type Shell = tokio::task::JoinHandle<Result<(VirtualBench, ShellStats), ShellError>>;
+/// A virtual bench running in its shell task.
+pub struct RunningBench {
+    stop: oneshot::Sender<()>,
+    /// Run-time commands (faults) to the bench.
+    pub ctl: tokio::sync::mpsc::Sender<BenchCommand>,
+    shell: tokio::task::JoinHandle<Result<(VirtualBench, ShellStats), ShellError>>,
+}
 
-/// A lockstep virtual bench of the paper's bench, running on `bus` until the
-/// returned sender fires; commands reach it through the other sender.
-pub fn lockstep_bench(
-    bus: AnyCanBus,
-    seed: u64,
-) -> (
-    oneshot::Sender<()>,
-    tokio::sync::mpsc::Sender<BenchCommand>,
-    Shell,
-) {
+impl RunningBench {
+    /// Stop the shell and check it ended cleanly.
+    pub async fn stop(self) {
+        self.stop.send(()).unwrap();
+        self.shell.await.unwrap().unwrap();
+    }
+}
+
+/// A lockstep virtual bench of the paper's bench (DAC-driven), running on `bus`.
+pub fn lockstep_bench(bus: AnyCanBus, seed: u64) -> RunningBench {
     let bench = VirtualBench::new(
         &Bench::virgo_lab(),
         BenchOptions {
@@ -149,7 +154,7 @@ pub fn lockstep_bench(
         },
     )
     .unwrap();
-    let (stop_tx, stop_rx) = oneshot::channel();
+    let (stop, stop_rx) = oneshot::channel();
     let (ctl, commands) = tokio::sync::mpsc::channel::<BenchCommand>(4);
     let shell = tokio::spawn(run_controlled(
         bench,
@@ -159,7 +164,7 @@ pub fn lockstep_bench(
         stop_rx,
         commands,
     ));
-    (stop_tx, ctl, shell)
+    RunningBench { stop, ctl, shell }
 }
 
 /// A lockstep plan: ADC gain 0, `periods` periods from SYNC `first`, and a
@@ -198,7 +203,7 @@ pub async fn lockstep_loop(
     tail: u64,
     engage: bool,
 ) -> LoopRun {
-    let (stop_tx, _ctl, shell) = lockstep_bench(bench_bus, seed);
+    let bench = lockstep_bench(bench_bus, seed);
     let Rig {
         mut nf,
         mut ff,
@@ -232,8 +237,7 @@ pub async fn lockstep_loop(
     .await
     .unwrap();
     let state = servo.state();
-    stop_tx.send(()).unwrap();
-    shell.await.unwrap().unwrap();
+    bench.stop().await;
     let req = Theory::derive(&Bench::virgo_lab()).lf_requirement;
     LoopRun {
         stats,
@@ -274,15 +278,7 @@ pub async fn sync_and_collect<B: CanBus>(
 /// replayed through the stream decoder gives the same blocks. Lockstep: the
 /// host's SYNCs pace the bench. `interface` is the name the log must show.
 pub async fn boards_identify_stream_and_log(mut open: impl FnMut() -> AnyCanBus, interface: &str) {
-    let bench = VirtualBench::new(&Bench::virgo_lab(), BenchOptions::default()).unwrap();
-    let (stop_tx, stop_rx) = oneshot::channel();
-    let shell = tokio::spawn(run(
-        bench,
-        open(),
-        Vec::new(),
-        ShellOptions::default(),
-        stop_rx,
-    ));
+    let bench = lockstep_bench(open(), 1);
     let link = lockstep_link();
     // All three are recorded so they share one driver type; the NF log is replayed below.
     let mut nf = AdcDriver::new(Recorder::new(open()), NodeId::NF, link).unwrap();
@@ -381,8 +377,7 @@ pub async fn boards_identify_stream_and_log(mut open: impl FnMut() -> AnyCanBus,
     }
     assert_eq!(replayed, nf_blocks);
 
-    stop_tx.send(()).unwrap();
-    shell.await.unwrap().unwrap();
+    bench.stop().await;
 }
 
 /// The beam leaves both quadrants while the loop runs (a plant fault injected
@@ -391,7 +386,7 @@ pub async fn boards_identify_stream_and_log(mut open: impl FnMut() -> AnyCanBus,
 /// light is back the data carry it again.
 pub async fn beam_loss_trips_the_servo_and_loses_no_data(mut open: impl FnMut() -> AnyCanBus) {
     let first = open();
-    let (stop_tx, ctl, shell) = lockstep_bench(first, 12);
+    let bench = lockstep_bench(first, 12);
     let Rig {
         mut nf,
         mut ff,
@@ -420,7 +415,7 @@ pub async fn beam_loss_trips_the_servo_and_loses_no_data(mut open: impl FnMut() 
             Vec::new()
         })
     };
-    ctl.send(power(0.0)).await.unwrap();
+    bench.ctl.send(power(0.0)).await.unwrap();
     let dark = run_lockstep(
         &mut nf,
         &mut ff,
@@ -452,7 +447,7 @@ pub async fn beam_loss_trips_the_servo_and_loses_no_data(mut open: impl FnMut() 
         "{:?}",
         &sums[..5]
     );
-    ctl.send(power(1.0)).await.unwrap();
+    bench.ctl.send(power(1.0)).await.unwrap();
     sums.clear();
     run_lockstep(
         &mut nf,
@@ -467,8 +462,7 @@ pub async fn beam_loss_trips_the_servo_and_loses_no_data(mut open: impl FnMut() 
     .await
     .unwrap();
     assert!(sums[2..].iter().all(|&s| s > 3.0), "{:?}", &sums[..5]);
-    stop_tx.send(()).unwrap();
-    shell.await.unwrap().unwrap();
+    bench.stop().await;
 }
 
 /// NF stream frames dropped at run time (a fault injected into the virtual
@@ -477,7 +471,7 @@ pub async fn beam_loss_trips_the_servo_and_loses_no_data(mut open: impl FnMut() 
 /// locked instead of waiting forever for a sample that never comes.
 pub async fn dropped_frames_cost_periods_not_the_loop(mut open: impl FnMut() -> AnyCanBus) {
     let first = open();
-    let (stop_tx, ctl, shell) = lockstep_bench(first, 13);
+    let bench = lockstep_bench(first, 13);
     let Rig {
         mut nf,
         mut ff,
@@ -497,12 +491,14 @@ pub async fn dropped_frames_cost_periods_not_the_loop(mut open: impl FnMut() -> 
     .unwrap();
     assert_eq!(servo.state(), ServoState::Locked);
     assert_eq!((locked.lost_periods, locked.missing_samples), (0, 0));
-    ctl.send(Box::new(|b: &mut VirtualBench| {
-        b.adc_boards_mut()[0].drop_next_frames(3);
-        Vec::new()
-    }))
-    .await
-    .unwrap();
+    bench
+        .ctl
+        .send(Box::new(|b: &mut VirtualBench| {
+            b.adc_boards_mut()[0].drop_next_frames(3);
+            Vec::new()
+        }))
+        .await
+        .unwrap();
     let faulty = run_lockstep(
         &mut nf,
         &mut ff,
@@ -518,6 +514,5 @@ pub async fn dropped_frames_cost_periods_not_the_loop(mut open: impl FnMut() -> 
     assert_eq!(faulty.missing_samples, 3);
     assert_eq!(faulty.misaligned, 0);
     assert_eq!(servo.state(), ServoState::Locked);
-    stop_tx.send(()).unwrap();
-    shell.await.unwrap().unwrap();
+    bench.stop().await;
 }
