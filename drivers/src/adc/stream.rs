@@ -223,6 +223,16 @@ mod tests {
         }
     }
 
+    /// A chunk of the decimated mode, which has no frame sequence number.
+    fn unsequenced(first: u64, samples: &[[i32; 4]]) -> Chunk<'_> {
+        Chunk {
+            seq: None,
+            flags: 0,
+            first_index: first,
+            samples,
+        }
+    }
+
     const S4: [[i32; 4]; 4] = [[1; 4], [2; 4], [3; 4], [4; 4]];
 
     #[test]
@@ -308,34 +318,14 @@ mod tests {
         assert_eq!(p.push(a(123, 1), 1230, &mut st), None);
         let (idx, s) = p.push(b(123, 2), 1230, &mut st).unwrap();
         assert_eq!((idx, s), (1230, [1, 1, 2, -2]));
-        let blk = r
-            .push(
-                Chunk {
-                    seq: None,
-                    flags: 0,
-                    first_index: idx,
-                    samples: &[s],
-                },
-                &mut st,
-            )
-            .unwrap();
+        let blk = r.push(unsequenced(idx, &[s]), &mut st).unwrap();
         assert_eq!(blk.gap_before, 0);
         // 124's B is lost, 125 is complete: one unpaired part, one sample gap.
         p.push(a(124, 3), r.expected().unwrap(), &mut st);
         p.push(a(125, 4), r.expected().unwrap(), &mut st);
         let (idx, s) = p.push(b(125, 5), r.expected().unwrap(), &mut st).unwrap();
         assert_eq!(idx, 1250);
-        let blk = r
-            .push(
-                Chunk {
-                    seq: None,
-                    flags: 0,
-                    first_index: idx,
-                    samples: &[s],
-                },
-                &mut st,
-            )
-            .unwrap();
+        let blk = r.push(unsequenced(idx, &[s]), &mut st).unwrap();
         assert_eq!(blk.gap_before, 1);
         assert_eq!((st.protocol_errors, st.gaps, st.missing_samples), (1, 1, 1));
         // B without A, and a mismatched pair.
