@@ -150,7 +150,13 @@ impl VirtualAdcBoard {
                 full_scale_v: a.full_scale_v,
             });
         }
-        let mut b = VirtualAdcBoard {
+        Ok(Self::powered_on(config, now))
+    }
+
+    /// The board as it comes out of a power cycle at `now`, with no fault
+    /// pending and nothing counted.
+    fn powered_on(config: AdcBoardConfig, now: Duration) -> VirtualAdcBoard {
+        VirtualAdcBoard {
             config,
             settings: Self::defaults(&config),
             state: state::STOPPED,
@@ -170,9 +176,7 @@ impl VirtualAdcBoard {
             heartbeat: HeartbeatClock::boot(now),
             link: Injector::new(config.faults.frames),
             rx_malformed: 0,
-        };
-        b.reset(now);
-        Ok(b)
+        }
     }
 
     fn defaults(config: &AdcBoardConfig) -> Settings {
@@ -187,20 +191,15 @@ impl VirtualAdcBoard {
     /// Reset the board as a power cycle would: defaults, stopped, sample index
     /// back to 0, boot-up heartbeat due at `now`. Injected faults stay.
     pub fn reset(&mut self, now: Duration) {
-        self.settings = Self::defaults(&self.config);
-        self.state = state::STOPPED;
-        self.next_index = 0;
-        self.ticks = 0;
-        self.seq = 0;
-        self.pending = Pending::default();
-        self.window = None;
-        self.grant = None;
-        self.last_sync = None;
-        self.sticky = 0;
-        self.last_clip = 0;
-        self.overflow_count = 0;
-        self.overflow_burst = 0;
-        self.heartbeat = HeartbeatClock::boot(now);
+        let fresh = Self::powered_on(self.config, now);
+        let old = std::mem::replace(self, fresh);
+        // What a power cycle does not clear: the injected faults still pending
+        // and the link's fault injector with its counts, and what the board
+        // has counted of malformed host frames.
+        self.overflow_pending = old.overflow_pending;
+        self.skip_pending = old.skip_pending;
+        self.link = old.link;
+        self.rx_malformed = old.rx_malformed;
     }
 
     /// Node id.

@@ -233,14 +233,22 @@ impl VirtualDacBoard {
     /// A board that boots at virtual time `now`.
     pub fn new(config: DacBoardConfig, now: Duration) -> Result<VirtualDacBoard, DacConfigError> {
         config.validate()?;
-        let mut b = VirtualDacBoard {
+        Ok(Self::powered_on(config, now))
+    }
+
+    /// The board as it comes out of a power cycle at `now`: SAFE, the defaults,
+    /// nothing counted.
+    fn powered_on(config: DacBoardConfig, now: Duration) -> VirtualDacBoard {
+        let axes = config.axes;
+        let safe_v = std::array::from_fn(|n| clamp(0.0, axes[n].volt_limits_v).0);
+        VirtualDacBoard {
             config,
             dt_s: 1.0 / config.sample_rate_hz,
             state: state::SAFE,
             servo: [false; 4],
             target_rad: [0.0; 4],
-            voltage_cmd_v: [0.0; 4],
-            out_v: [0.0; 4],
+            voltage_cmd_v: safe_v,
+            out_v: safe_v,
             integ_v: [0.0; 4],
             shaper: std::array::from_fn(|n| {
                 BoxFilter::new(config.axes[n].resonance_hz, config.sample_rate_hz)
@@ -253,9 +261,9 @@ impl VirtualDacBoard {
             }),
             reference_delay: [[0.0; PLANT_DELAY_SAMPLES]; 4],
             measured_rad: [0.0; 4],
-            measured_v: [0.0; 4],
+            measured_v: safe_v,
             on_target: [false; 4],
-            safe_v: [0.0; 4],
+            safe_v,
             watchdog: WATCHDOG_DEFAULTS,
             wd_deadline: None,
             hold_until: None,
@@ -270,36 +278,22 @@ impl VirtualDacBoard {
             link: Injector::new(config.faults),
             rx_malformed: 0,
             ignored_setpoints: 0,
-        };
-        b.reset(now);
-        Ok(b)
+        }
     }
 
     /// Reset as a power cycle would: SAFE, defaults (watchdog 20 ms / 100 ms /
     /// 10 V/s, safe voltages 0 V clamped to the limits, readback off), boot-up
     /// heartbeat due at `now`. Injected faults stay.
     pub fn reset(&mut self, now: Duration) {
-        let axes = self.config.axes;
-        self.state = state::SAFE;
-        self.servo = [false; 4];
-        self.safe_v = std::array::from_fn(|n| clamp(0.0, axes[n].volt_limits_v).0);
-        self.voltage_cmd_v = self.safe_v;
-        self.out_v = self.safe_v;
-        self.measured_v = self.safe_v;
-        self.target_rad = [0.0; 4];
-        self.integ_v = [0.0; 4];
-        self.on_target = [false; 4];
-        self.watchdog = WATCHDOG_DEFAULTS;
-        self.wd_deadline = None;
-        self.hold_until = None;
-        self.last_index = None;
-        self.latched = 0;
-        self.clamped = 0;
-        self.last_mismatch = 0;
-        self.trips = 0;
-        self.readback_every = 0;
-        self.applied = 0;
-        self.heartbeat = HeartbeatClock::boot(now);
+        let fresh = Self::powered_on(self.config, now);
+        let old = std::mem::replace(self, fresh);
+        // What a power cycle does not clear: the mirrors' last measured tilts (the
+        // sensors read the mechanics), the link's fault injector with its counts,
+        // and what the board has counted of host frames it dropped.
+        self.measured_rad = old.measured_rad;
+        self.link = old.link;
+        self.rx_malformed = old.rx_malformed;
+        self.ignored_setpoints = old.ignored_setpoints;
     }
 
     /// Node id.
