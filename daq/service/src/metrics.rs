@@ -1,0 +1,22 @@
+//! Prometheus exposition (stub: the real module is being written on its own branch).
+
+use crate::status::Snapshot;
+
+/// The service's metrics.
+#[derive(Debug, Default)]
+pub struct Metrics {}
+
+impl Metrics {
+    /// Every metric family, registered.
+    pub fn new() -> Metrics {
+        Metrics {}
+    }
+    /// Bring every metric to the snapshot's values.
+    pub fn update(&self, snapshot: &Snapshot) {
+        let _ = snapshot;
+    }
+    /// The text exposition (OpenMetrics text format).
+    pub fn encode(&self) -> String {
+        String::new()
+    }
+}
