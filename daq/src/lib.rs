@@ -12,5 +12,6 @@
 
 pub mod filter;
 pub mod lockin;
+pub mod requirements;
 pub mod servo;
 pub mod spectra;

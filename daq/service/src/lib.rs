@@ -25,5 +25,6 @@ pub mod metrics;
 pub mod monitor;
 pub mod recorder;
 pub mod service;
+pub mod servo_setup;
 pub mod status;
 pub mod stream;

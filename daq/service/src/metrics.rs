@@ -20,3 +20,6 @@ impl Metrics {
         String::new()
     }
 }
+
+/// The exposition's content type.
+pub const CONTENT_TYPE: &str = "text/plain; version=0.0.4; charset=utf-8";

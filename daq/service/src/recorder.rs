@@ -68,7 +68,10 @@ pub struct Recorder {}
 
 impl Recorder {
     /// Start the writer thread (not recording until [`Recorder::start_recording`]).
-    pub fn spawn(config: RecorderConfig, context: RecordingContext) -> Result<Recorder, RecorderError> {
+    pub fn spawn(
+        config: RecorderConfig,
+        context: RecordingContext,
+    ) -> Result<Recorder, RecorderError> {
         let _ = (config, context);
         Ok(Recorder {})
     }
@@ -99,7 +102,17 @@ impl Recorder {
 }
 
 /// Rewrite a file cut short (a killed service) with a summary and index.
-pub fn recover(input: &Path, output: &Path) -> Result<(), RecorderError> {
+pub fn recover(input: &Path, output: &Path) -> Result<Inspection, RecorderError> {
     let _ = (input, output);
-    Ok(())
+    Ok(Inspection {})
+}
+
+/// What a recording holds (stub).
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct Inspection {}
+
+/// Summarise a recording (stub).
+pub fn inspect(path: &Path) -> Result<Inspection, RecorderError> {
+    let _ = path;
+    Ok(Inspection {})
 }

@@ -82,9 +82,14 @@ pub struct DacDriver<B> {
     servo: [bool; 4],
     last_index: Option<u64>,
     readback: Option<ReadbackSi>,
+    readbacks: VecDeque<ReadbackSi>,
     emergencies: VecDeque<Emergency>,
     trips: u64,
 }
+
+/// Readback frames kept for [`DacDriver::next_readback`]; older ones are
+/// dropped (and counted in `rx_dropped`) beyond it.
+pub const READBACK_QUEUE_LEN: usize = 4096;
 
 fn check(
     what: &str,
@@ -136,6 +141,7 @@ impl<B: CanBus> DacDriver<B> {
             servo: [false; 4],
             last_index: None,
             readback: None,
+            readbacks: VecDeque::new(),
             emergencies: VecDeque::new(),
             trips: 0,
         })
@@ -180,6 +186,50 @@ impl<B: CanBus> DacDriver<B> {
     }
 
     fn absorb(&mut self) {
+        self.absorb_notices();
+        while let Some(f) = self.client.take_kept() {
+            self.take_frame(&f);
+        }
+    }
+
+    /// Decode a kept board frame; a readback becomes the latest one.
+    fn take_frame(&mut self, f: &crate::can::CanFrame) -> Option<ReadbackSi> {
+        match codec::decode(f) {
+            Ok(DacMessage::Readback(_, r)) => {
+                let s = si(&r);
+                self.readback = Some(s);
+                if self.readbacks.len() >= READBACK_QUEUE_LEN {
+                    self.readbacks.pop_front();
+                    self.client.link_mut().stats.rx_dropped += 1;
+                }
+                self.readbacks.push_back(s);
+                return Some(s);
+            }
+            Ok(_) => self.client.link_mut().stats.protocol_errors += 1,
+            Err(_) => self.client.link_mut().stats.malformed += 1,
+        }
+        None
+    }
+
+    /// The next readback frame, oldest first (SET_READBACK enables them; the
+    /// board sends one per `every` applied setpoints, whoever sends them;
+    /// readbacks that arrive during other calls are queued for this one),
+    /// handling heartbeats and emergencies meanwhile. Fails with
+    /// `Disconnected` when the board's heartbeats stop. Cancel-safe: a frame
+    /// received before the future is dropped stays queued for the next call.
+    pub async fn next_readback(&mut self) -> Result<ReadbackSi, NodeError> {
+        loop {
+            self.absorb_notices();
+            if let Some(r) = self.readbacks.pop_front() {
+                return Ok(r);
+            }
+            if let Some(f) = self.client.next_frame().await? {
+                self.take_frame(&f);
+            }
+        }
+    }
+
+    fn absorb_notices(&mut self) {
         while let Some(n) = self.client.take_notice() {
             match n {
                 Notice::BootUp | Notice::Back { .. } => {
@@ -198,13 +248,6 @@ impl<B: CanBus> DacDriver<B> {
                     }
                     self.emergencies.push_back(e);
                 }
-            }
-        }
-        while let Some(f) = self.client.take_kept() {
-            match codec::decode(&f) {
-                Ok(DacMessage::Readback(_, r)) => self.readback = Some(si(&r)),
-                Ok(_) => self.client.link_mut().stats.protocol_errors += 1,
-                Err(_) => self.client.link_mut().stats.malformed += 1,
             }
         }
     }

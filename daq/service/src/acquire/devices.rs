@@ -1,0 +1,591 @@
+//! One tokio task per board: open the bus, identify, configure, stream; on
+//! failure report the board down and retry with backoff. The tasks only talk
+//! to the drivers and send what they get to the core as [`Input`]s; they never
+//! block on anything downstream but the core's bounded channel.
+
+use std::time::Duration;
+
+use bpc_drivers::adc::codec::AdcMode;
+use bpc_drivers::adc::driver::AdcDriver;
+use bpc_drivers::can::link::{LinkConfig, NodeError};
+use bpc_drivers::can::node::{NodeId, emcy};
+use bpc_drivers::can::{AnyCanBus, OpenOptions};
+use bpc_drivers::dac::codec::DacAxis;
+use bpc_drivers::dac::driver::{DacConfig, DacDriver, ReadbackSi, Watchdog};
+use bpc_drivers::device::{AdcConfig, Identity, QuadrantAdc, SampleBlock};
+use bpc_drivers::error::{Error as _, ErrorKind};
+use bpc_drivers::selector::Selector;
+use bpc_drivers::stats::LinkStats;
+use tokio::sync::{mpsc, watch};
+
+use crate::config::AcquisitionConfig;
+use crate::stream::Source;
+
+/// What a device task tells the core.
+#[derive(Debug, Clone)]
+pub enum Input {
+    /// Samples of an ADC board.
+    Block {
+        /// Which board.
+        source: Source,
+        /// The samples (gaps reported in `gap_before`).
+        block: SampleBlock,
+        /// The driver's counters after this block.
+        stats: LinkStats,
+        /// Samples the board reported dropped (OVERFLOW emergencies) since the last block.
+        overflow_samples: u64,
+    },
+    /// A DAC readback frame.
+    Readback {
+        /// The readback.
+        readback: ReadbackSi,
+        /// The driver's counters.
+        stats: LinkStats,
+    },
+    /// Piezo voltages polled over the slow path (no setpoints flow).
+    PiezoPoll {
+        /// Volts per axis.
+        volts: [f64; 4],
+        /// The driver's counters.
+        stats: LinkStats,
+    },
+    /// A board came up, went down, or changed state.
+    Device {
+        /// Which board.
+        source: Source,
+        /// Whether it delivers data.
+        up: bool,
+        /// For a person: `streaming`, `down: no heartbeat`, ...
+        state: String,
+        /// The board's identity once known.
+        identity: Option<Identity>,
+        /// The driver's counters, when a driver exists.
+        stats: Option<LinkStats>,
+    },
+}
+
+/// Piezo setpoints from the servo to the DAC task: volts per axis and the
+/// sample index they are for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Setpoint {
+    /// Volts per axis.
+    pub volts: [f64; 4],
+    /// Board sample index.
+    pub index: u64,
+}
+
+/// How the DAC task runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DacPlan {
+    /// Safe (and starting) voltage per axis: the bench's zero-tilt voltages.
+    pub safe_v: [f64; 4],
+    /// Voltage limits per axis (the amplifiers' rails).
+    pub volt_limits_v: [(f64, f64); 4],
+    /// How often to poll the voltages when no readback flows.
+    pub poll_interval: Duration,
+    /// The board's watchdog while the servo writes setpoints.
+    pub watchdog: Watchdog,
+}
+
+fn link(config: &AcquisitionConfig) -> LinkConfig {
+    LinkConfig {
+        request_timeout: config.request_timeout,
+        heartbeat_timeout: config.heartbeat_timeout,
+        ..LinkConfig::default()
+    }
+}
+
+fn node(source: Source) -> NodeId {
+    match source {
+        Source::Nf => NodeId::NF,
+        Source::Ff => NodeId::FF,
+        Source::Psd => NodeId::PSD,
+        Source::Dac => NodeId::DAC,
+    }
+}
+
+/// Exponential backoff between retries.
+#[derive(Debug, Clone, Copy)]
+struct Backoff {
+    next: Duration,
+    initial: Duration,
+    max: Duration,
+}
+
+impl Backoff {
+    fn new(config: &AcquisitionConfig) -> Backoff {
+        Backoff {
+            next: config.retry_initial,
+            initial: config.retry_initial,
+            max: config.retry_max,
+        }
+    }
+    fn take(&mut self) -> Duration {
+        let d = self.next;
+        self.next = (self.next * 2).min(self.max);
+        d
+    }
+    fn reset(&mut self) {
+        self.next = self.initial;
+    }
+}
+
+async fn say(
+    tx: &mpsc::Sender<Input>,
+    source: Source,
+    up: bool,
+    state: String,
+    stats: Option<LinkStats>,
+) -> bool {
+    tx.send(Input::Device {
+        source,
+        up,
+        state,
+        identity: None,
+        stats,
+    })
+    .await
+    .is_ok()
+}
+
+/// Wait `d` or until stopped; true if stopped.
+async fn pause(stop: &mut watch::Receiver<bool>, d: Duration) -> bool {
+    tokio::select! {
+        _ = stop.wait_for(|s| *s) => true,
+        _ = tokio::time::sleep(d) => false,
+    }
+}
+
+async fn set_up_adc(
+    drv: &mut AdcDriver<AnyCanBus>,
+    config: &AcquisitionConfig,
+) -> Result<Identity, NodeError> {
+    let id = drv.identify().await?;
+    // A board left streaming by an earlier session must be stopped to configure.
+    drv.stop().await?;
+    drv.configure(AdcConfig {
+        rate_hz: config.rate_hz,
+        gain: config.adc_gain,
+        samples_per_frame: config.samples_per_frame,
+    })
+    .await?;
+    drv.set_mode(AdcMode::FreeRunning).await?;
+    drv.start().await?;
+    Ok(id)
+}
+
+/// Run one ADC board until `stop` turns true.
+pub async fn run_adc(
+    source: Source,
+    selector: Selector,
+    config: AcquisitionConfig,
+    tx: mpsc::Sender<Input>,
+    mut stop: watch::Receiver<bool>,
+) {
+    let mut backoff = Backoff::new(&config);
+    'connect: loop {
+        if *stop.borrow() {
+            return;
+        }
+        let bus = match selector.open_can(&OpenOptions::fd()) {
+            Ok(b) => b,
+            Err(e) => {
+                let d = backoff.take();
+                if !say(
+                    &tx,
+                    source,
+                    false,
+                    format!("down: {e}; retry in {d:.1?}"),
+                    None,
+                )
+                .await
+                    || pause(&mut stop, d).await
+                {
+                    return;
+                }
+                continue;
+            }
+        };
+        let mut drv = match AdcDriver::new(bus, node(source), link(&config)) {
+            Ok(d) => d,
+            Err(e) => {
+                let d = backoff.take();
+                if !say(
+                    &tx,
+                    source,
+                    false,
+                    format!("down: {e}; retry in {d:.1?}"),
+                    None,
+                )
+                .await
+                    || pause(&mut stop, d).await
+                {
+                    return;
+                }
+                continue;
+            }
+        };
+        match set_up_adc(&mut drv, &config).await {
+            Ok(identity) => {
+                let ok = tx
+                    .send(Input::Device {
+                        source,
+                        up: true,
+                        state: "streaming".into(),
+                        identity: Some(identity),
+                        stats: Some(drv.stats()),
+                    })
+                    .await
+                    .is_ok();
+                if !ok {
+                    return;
+                }
+            }
+            Err(e) => {
+                let d = backoff.take();
+                if !say(
+                    &tx,
+                    source,
+                    false,
+                    format!("down: {e}; retry in {d:.1?}"),
+                    Some(drv.stats()),
+                )
+                .await
+                    || pause(&mut stop, d).await
+                {
+                    return;
+                }
+                continue;
+            }
+        }
+        let mut up = true;
+        loop {
+            let block = tokio::select! {
+                biased;
+                _ = stop.wait_for(|s| *s) => None,
+                b = drv.next_block() => Some(b),
+            };
+            let Some(block) = block else {
+                let _ = drv.stop().await;
+                return;
+            };
+            match block {
+                Ok(block) => {
+                    backoff.reset();
+                    if !up {
+                        up = true;
+                        if !say(&tx, source, true, "streaming".into(), Some(drv.stats())).await {
+                            return;
+                        }
+                    }
+                    let overflow_samples = drv
+                        .take_emergencies()
+                        .iter()
+                        .filter(|e| e.code == emcy::OVERFLOW)
+                        .map(|e| u64::from(e.info))
+                        .sum();
+                    let stats = drv.stats();
+                    if tx
+                        .send(Input::Block {
+                            source,
+                            block,
+                            stats,
+                            overflow_samples,
+                        })
+                        .await
+                        .is_err()
+                    {
+                        return;
+                    }
+                }
+                // Heartbeats stopped: the driver resumes by itself when they
+                // come back (and restarts a reset board's stream).
+                Err(e) if e.kind() == ErrorKind::Disconnected => {
+                    if up {
+                        up = false;
+                        if !say(&tx, source, false, format!("down: {e}"), Some(drv.stats())).await {
+                            return;
+                        }
+                    }
+                }
+                Err(e) => {
+                    let d = backoff.take();
+                    if !say(
+                        &tx,
+                        source,
+                        false,
+                        format!("down: {e}; reconnect in {d:.1?}"),
+                        Some(drv.stats()),
+                    )
+                    .await
+                        || pause(&mut stop, d).await
+                    {
+                        return;
+                    }
+                    continue 'connect;
+                }
+            }
+        }
+    }
+}
+
+async fn set_up_dac(
+    drv: &mut DacDriver<AnyCanBus>,
+    plan: &DacPlan,
+    servo: bool,
+) -> Result<Identity, NodeError> {
+    let id = drv.identify().await?;
+    if servo {
+        for axis in DacAxis::ALL {
+            drv.set_safe_voltage(axis, plan.safe_v[axis.index()])
+                .await?;
+        }
+        drv.set_readback(1).await?;
+        drv.set_watchdog(plan.watchdog).await?;
+        drv.arm().await?;
+    }
+    Ok(id)
+}
+
+/// Run the DAC board until `stop` turns true. With `setpoints` (the servo
+/// runs) it arms the board, writes every setpoint and streams the readback;
+/// without, it only listens to readback (someone else's setpoints) and polls
+/// the voltages over the slow path when none flows. On stop it disarms (the
+/// outputs ramp to the safe voltages).
+pub async fn run_dac(
+    selector: Selector,
+    config: AcquisitionConfig,
+    plan: DacPlan,
+    mut setpoints: Option<mpsc::Receiver<Setpoint>>,
+    tx: mpsc::Sender<Input>,
+    mut stop: watch::Receiver<bool>,
+) {
+    let source = Source::Dac;
+    let servo = setpoints.is_some();
+    let mut backoff = Backoff::new(&config);
+    'connect: loop {
+        if *stop.borrow() {
+            return;
+        }
+        let opened = selector
+            .open_can(&OpenOptions::fd())
+            .map_err(NodeError::from)
+            .and_then(|bus| {
+                DacDriver::new(
+                    bus,
+                    NodeId::DAC,
+                    DacConfig {
+                        link: link(&config),
+                        volt_limits_v: plan.volt_limits_v,
+                        ..DacConfig::default()
+                    },
+                )
+            });
+        let mut drv = match opened {
+            Ok(d) => d,
+            Err(e) => {
+                let d = backoff.take();
+                if !say(
+                    &tx,
+                    source,
+                    false,
+                    format!("down: {e}; retry in {d:.1?}"),
+                    None,
+                )
+                .await
+                    || pause(&mut stop, d).await
+                {
+                    return;
+                }
+                continue;
+            }
+        };
+        match set_up_dac(&mut drv, &plan, servo).await {
+            Ok(identity) => {
+                let state = if servo { "armed" } else { "listening" };
+                let ok = tx
+                    .send(Input::Device {
+                        source,
+                        up: true,
+                        state: state.into(),
+                        identity: Some(identity),
+                        stats: Some(drv.stats()),
+                    })
+                    .await
+                    .is_ok();
+                if !ok {
+                    return;
+                }
+            }
+            Err(e) => {
+                let d = backoff.take();
+                if !say(
+                    &tx,
+                    source,
+                    false,
+                    format!("down: {e}; retry in {d:.1?}"),
+                    Some(drv.stats()),
+                )
+                .await
+                    || pause(&mut stop, d).await
+                {
+                    return;
+                }
+                continue;
+            }
+        }
+        let mut up = true;
+        let trips = drv.watchdog_trips();
+        loop {
+            enum Step {
+                Stop,
+                Setpoint(Option<Setpoint>),
+                Readback(Result<ReadbackSi, NodeError>),
+                Quiet,
+            }
+            let step = {
+                let sp = async {
+                    match setpoints.as_mut() {
+                        Some(rx) => rx.recv().await,
+                        None => std::future::pending().await,
+                    }
+                };
+                tokio::select! {
+                    biased;
+                    _ = stop.wait_for(|s| *s) => Step::Stop,
+                    s = sp => Step::Setpoint(s),
+                    r = tokio::time::timeout(plan.poll_interval, drv.next_readback()) => match r {
+                        Ok(r) => Step::Readback(r),
+                        Err(_) => Step::Quiet,
+                    },
+                }
+            };
+            let result = match step {
+                Step::Stop => {
+                    if servo {
+                        let _ = drv.disarm().await;
+                    }
+                    return;
+                }
+                Step::Setpoint(None) => return,
+                Step::Setpoint(Some(sp)) => drv.write_setpoints(sp.volts, sp.index).await,
+                Step::Readback(Ok(readback)) => {
+                    if tx
+                        .send(Input::Readback {
+                            readback,
+                            stats: drv.stats(),
+                        })
+                        .await
+                        .is_err()
+                    {
+                        return;
+                    }
+                    Ok(())
+                }
+                Step::Readback(Err(e)) => Err(e),
+                Step::Quiet => {
+                    // No readback within the poll interval: read the voltages.
+                    let mut volts = [0.0; 4];
+                    let mut r = Ok(());
+                    for axis in DacAxis::ALL {
+                        match drv.read_axis(axis).await {
+                            Ok((_, v)) => volts[axis.index()] = v,
+                            Err(e) => {
+                                r = Err(e);
+                                break;
+                            }
+                        }
+                    }
+                    if r.is_ok()
+                        && tx
+                            .send(Input::PiezoPoll {
+                                volts,
+                                stats: drv.stats(),
+                            })
+                            .await
+                            .is_err()
+                    {
+                        return;
+                    }
+                    r
+                }
+            };
+            if servo && drv.watchdog_trips() > trips {
+                // The board stopped following (its watchdog saw no setpoint in
+                // time) and went SAFE: say so, and arm it again after a pause.
+                let d = backoff.take();
+                if !say(
+                    &tx,
+                    source,
+                    false,
+                    format!("watchdog tripped: outputs at the safe voltages; re-arming in {d:.1?}"),
+                    Some(drv.stats()),
+                )
+                .await
+                    || pause(&mut stop, d).await
+                {
+                    return;
+                }
+                continue 'connect;
+            }
+            match result {
+                Ok(()) => {
+                    backoff.reset();
+                    if !up {
+                        up = true;
+                        if servo {
+                            // A board that came back is SAFE: arm it again only
+                            // through a fresh set-up.
+                            continue 'connect;
+                        }
+                        if !say(&tx, source, true, "listening".into(), Some(drv.stats())).await {
+                            return;
+                        }
+                    }
+                }
+                Err(e) if e.kind() == ErrorKind::OutOfRange => {
+                    // The servo's output stage keeps commands inside the rails;
+                    // a refusal here means the limits disagree: say so.
+                    if !say(
+                        &tx,
+                        source,
+                        up,
+                        format!("setpoint refused: {e}"),
+                        Some(drv.stats()),
+                    )
+                    .await
+                    {
+                        return;
+                    }
+                }
+                Err(e) if e.kind() == ErrorKind::Disconnected || e.kind() == ErrorKind::Timeout => {
+                    if up {
+                        up = false;
+                        if !say(&tx, source, false, format!("down: {e}"), Some(drv.stats())).await {
+                            return;
+                        }
+                    }
+                    if pause(&mut stop, backoff.take()).await {
+                        return;
+                    }
+                }
+                Err(e) => {
+                    let d = backoff.take();
+                    if !say(
+                        &tx,
+                        source,
+                        false,
+                        format!("down: {e}; reconnect in {d:.1?}"),
+                        Some(drv.stats()),
+                    )
+                    .await
+                        || pause(&mut stop, d).await
+                    {
+                        return;
+                    }
+                    continue 'connect;
+                }
+            }
+        }
+    }
+}
