@@ -46,18 +46,23 @@ pub struct ScanEnd {
 
 const MAGIC: &[u8] = mcap::MAGIC;
 
-/// Scans `buf`, calling `visit` for each record of the data section, in order.
-fn scan<'a>(
-    buf: &'a [u8],
-    path: &Path,
-    mut visit: impl FnMut(Found<'a>) -> Result<(), RecorderError>,
-) -> Result<ScanEnd, RecorderError> {
+fn check_magic(buf: &[u8], path: &Path) -> Result<(), RecorderError> {
     if buf.len() < MAGIC.len() || &buf[..MAGIC.len()] != MAGIC {
         return Err(RecorderError::NotMcap {
             path: path.to_path_buf(),
             why: "it does not start with the MCAP magic bytes".into(),
         });
     }
+    Ok(())
+}
+
+/// Scans `buf`, calling `visit` for each record of the data section, in order.
+fn scan<'a>(
+    buf: &'a [u8],
+    path: &Path,
+    mut visit: impl FnMut(Found<'a>) -> Result<(), RecorderError>,
+) -> Result<ScanEnd, RecorderError> {
+    check_magic(buf, path)?;
     let mut schemas: HashMap<u16, Arc<Schema<'static>>> = HashMap::new();
     let mut channels: HashMap<u16, Arc<Channel<'static>>> = HashMap::new();
     let mut pos = MAGIC.len();
@@ -250,6 +255,7 @@ pub struct Recovery {
 /// attachments and metadata records. `output` must not exist.
 pub fn recover(input: &Path, output: &Path) -> Result<Recovery, RecorderError> {
     let buf = read_input(input)?;
+    check_magic(&buf, input)?;
     let out_err = |e: mcap::McapError| RecorderError::Mcap { path: output.to_path_buf(), source: e };
     let file = std::fs::OpenOptions::new()
         .write(true)

@@ -222,6 +222,11 @@ impl<W: Write + Seek> McapFile<W> {
         self.size.load(Ordering::Relaxed)
     }
 
+    /// Bytes of the open chunk not yet written to `W` (uncompressed estimate).
+    pub fn pending_bytes(&self) -> u64 {
+        self.open_chunk_bytes
+    }
+
     /// Messages written so far.
     pub fn messages(&self) -> u64 {
         self.messages
@@ -240,6 +245,21 @@ impl<W: Write + Seek> McapFile<W> {
         let size = self.size.load(Ordering::Relaxed);
         Ok((counted.inner, size))
     }
+}
+
+/// An error and its causes, `: `-separated (the `mcap` crate's I/O errors hide the OS error in `source`).
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut next = e.source();
+    while let Some(cause) = next {
+        let text = cause.to_string();
+        if !out.contains(&text) {
+            out.push_str(": ");
+            out.push_str(&text);
+        }
+        next = cause.source();
+    }
+    out
 }
 
 fn json_error(e: serde_json::Error) -> McapError {
@@ -376,7 +396,7 @@ impl Engine {
         let time = item.time_ns();
         if let Some(open) = &self.open {
             let span = time.saturating_sub(open.file.start_ns());
-            if open.file.bytes() >= self.config.max_file_bytes || span >= duration_ns(self.config.max_file_duration) {
+            if open.file.bytes() + open.file.pending_bytes() >= self.config.max_file_bytes || span >= duration_ns(self.config.max_file_duration) {
                 self.close();
             }
         }
@@ -404,7 +424,7 @@ impl Engine {
             }
             Err(e) => {
                 self.stats.dropped_total += 1;
-                let message = format!("writing {}: {e}", open.path.display());
+                let message = format!("writing {}: {}", open.path.display(), error_chain(&e));
                 self.fail(time, message);
             }
         }
@@ -468,7 +488,7 @@ impl Engine {
                 true
             }
             Err(e) => {
-                self.fail(time, format!("starting {}: {e}", path.display()));
+                self.fail(time, format!("starting {}: {}", path.display(), error_chain(&e)));
                 false
             }
         }
@@ -508,7 +528,7 @@ impl Engine {
                 self.finished_bytes += written;
                 self.finished_messages += messages;
                 let time = 0;
-                self.fail(time, format!("finishing {}: {e}", path.display()));
+                self.fail(time, format!("finishing {}: {}", path.display(), error_chain(&e)));
                 // A failed finish does not delay the next file beyond the next item.
                 self.retry = None;
             }
