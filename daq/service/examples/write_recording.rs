@@ -14,7 +14,11 @@ use bpc_daqd::stream::{DecimatedRow, Event, Level, LoopState, QuadrantMean, RawB
 const T0: u64 = 1_797_541_440_000_000_000;
 
 fn main() -> anyhow::Result<()> {
-    let dir = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "target/recording-check".into()));
+    let dir = PathBuf::from(
+        std::env::args()
+            .nth(1)
+            .unwrap_or_else(|| "target/recording-check".into()),
+    );
     if dir.exists() {
         std::fs::remove_dir_all(&dir)?;
     }
@@ -28,7 +32,11 @@ fn main() -> anyhow::Result<()> {
         ..RecorderConfig::default()
     };
     let context = RecordingContext {
-        attachments: vec![("config.toml".into(), "application/toml".into(), b"[recorder]\nprefix = \"synthetic\"\n".to_vec())],
+        attachments: vec![(
+            "config.toml".into(),
+            "application/toml".into(),
+            b"[recorder]\nprefix = \"synthetic\"\n".to_vec(),
+        )],
         metadata: vec![("bench".into(), vec![("name".into(), "synthetic".into())])],
     };
     let recorder = Recorder::spawn(config, context)?;
@@ -42,7 +50,11 @@ fn main() -> anyhow::Result<()> {
                 sequence[source.index()] += 1;
                 continue;
             }
-            let gap_before = if source == Source::Ff && b == 51 { block_len } else { 0 };
+            let gap_before = if source == Source::Ff && b == 51 {
+                block_len
+            } else {
+                0
+            };
             let samples = (0..block_len)
                 .map(|i| {
                     let n = (b * block_len + i) as i64;
@@ -76,8 +88,16 @@ fn main() -> anyhow::Result<()> {
                 y_m: Some(-2e-6 * (i as f64 * 0.01).cos()),
                 theta_y_rad: (!ff_missing).then_some(1e-7),
                 theta_x_rad: (!ff_missing).then_some(-1e-7),
-                nf: Some(QuadrantMean { horizontal: 0.01, vertical: -0.02, sum_v: 1.5 }),
-                ff: (!ff_missing).then_some(QuadrantMean { horizontal: 0.0, vertical: 0.0, sum_v: 1.2 }),
+                nf: Some(QuadrantMean {
+                    horizontal: 0.01,
+                    vertical: -0.02,
+                    sum_v: 1.5,
+                }),
+                ff: (!ff_missing).then_some(QuadrantMean {
+                    horizontal: 0.0,
+                    vertical: 0.0,
+                    sum_v: 1.2,
+                }),
                 psd_x_m: Some(0.0),
                 psd_y_m: None,
                 piezo_v: Some([10.0, 20.0, 30.0, 40.0]),
@@ -85,7 +105,12 @@ fn main() -> anyhow::Result<()> {
             });
         }
     }
-    recorder.event(Event { time_ns: T0, level: Level::Info, name: "acquire".into(), message: "streaming".into() });
+    recorder.event(Event {
+        time_ns: T0,
+        level: Level::Info,
+        name: "acquire".into(),
+        message: "streaming".into(),
+    });
     recorder.event(Event {
         time_ns: T0 + 50 * block_len * 100_000,
         level: Level::Warning,

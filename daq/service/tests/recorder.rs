@@ -10,8 +10,8 @@ use std::sync::{Arc, Mutex, mpsc};
 use std::time::Duration;
 
 use bpc_daqd::recorder::{
-    Engine, FileSink, Item, McapFile, Recorder, RecorderConfig, RecorderError, RecordingContext, WriteSeek,
-    inspect, recover,
+    Engine, FileSink, Item, McapFile, Recorder, RecorderConfig, RecorderError, RecordingContext,
+    WriteSeek, inspect, recover,
 };
 use bpc_daqd::stream::{DecimatedRow, Event, Level, RawBlock, Source};
 use mcap::read::Options;
@@ -21,8 +21,11 @@ const PERIOD: u64 = 100_000;
 
 fn tmp(name: &str) -> PathBuf {
     static N: AtomicU64 = AtomicU64::new(0);
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("recorder-{}-{}-{name}", std::process::id(), N.fetch_add(1, Ordering::Relaxed)));
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!(
+        "recorder-{}-{}-{name}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
@@ -52,7 +55,11 @@ fn block(source: Source, seq: u64) -> RawBlock {
 
 fn context() -> RecordingContext {
     RecordingContext {
-        attachments: vec![("config.toml".into(), "application/toml".into(), b"[daq]\nrate = 10000\n".to_vec())],
+        attachments: vec![(
+            "config.toml".into(),
+            "application/toml".into(),
+            b"[daq]\nrate = 10000\n".to_vec(),
+        )],
         metadata: vec![("bench".into(), vec![("name".into(), "bench-a".into())])],
     }
 }
@@ -83,7 +90,11 @@ fn messages_of(buf: &[u8]) -> Vec<Msg> {
 
 fn metadata_of(buf: &[u8]) -> Vec<mcap::records::Metadata> {
     let summary = mcap::Summary::read(buf).unwrap().expect("summary");
-    summary.metadata_indexes.iter().map(|i| mcap::read::metadata(buf, i).unwrap()).collect()
+    summary
+        .metadata_indexes
+        .iter()
+        .map(|i| mcap::read::metadata(buf, i).unwrap())
+        .collect()
 }
 
 #[test]
@@ -96,20 +107,35 @@ fn recorder_writes_a_readable_file_with_every_topic() {
         for s in Source::ALL {
             rec.raw(block(s, seq));
         }
-        rec.decimated(DecimatedRow { time_ns: T0 + seq * 10_000_000, x_m: Some(1e-6), ..Default::default() });
+        rec.decimated(DecimatedRow {
+            time_ns: T0 + seq * 10_000_000,
+            x_m: Some(1e-6),
+            ..Default::default()
+        });
     }
-    rec.event(Event { time_ns: T0 + 5, level: Level::Warning, name: "acquire.nf".into(), message: "gap".into() });
+    rec.event(Event {
+        time_ns: T0 + 5,
+        level: Level::Warning,
+        name: "acquire.nf".into(),
+        message: "gap".into(),
+    });
     let files = rec.shutdown().unwrap();
     assert_eq!(files.len(), 1);
     let name = files[0].file_name().unwrap().to_str().unwrap();
     assert_eq!(name, "t-20261217T210400Z-0001.mcap");
     let buf = std::fs::read(&files[0]).unwrap();
     let summary = mcap::Summary::read(&buf).unwrap().expect("a summary");
-    assert!(summary.chunk_indexes.len() > 1, "small chunk_bytes gives several chunks");
+    assert!(
+        summary.chunk_indexes.len() > 1,
+        "small chunk_bytes gives several chunks"
+    );
     let stats = summary.stats.unwrap();
     assert_eq!(stats.message_count, 20 * 4 + 20 + 1);
-    let schemas: BTreeMap<_, _> =
-        summary.schemas.values().map(|s| (s.name.clone(), s.encoding.clone())).collect();
+    let schemas: BTreeMap<_, _> = summary
+        .schemas
+        .values()
+        .map(|s| (s.name.clone(), s.encoding.clone()))
+        .collect();
     assert_eq!(schemas["bpc.RawBlock"], "protobuf");
     assert_eq!(schemas["bpc.DecimatedRow"], "jsonschema");
     assert_eq!(schemas["foxglove.Log"], "jsonschema");
@@ -123,20 +149,32 @@ fn recorder_writes_a_readable_file_with_every_topic() {
         .map(i128::from)
         .sum();
     assert_eq!(ins.sources["psd"].sum_samples, expected_sum);
-    assert_eq!(ins.sources["dac"].first_sample.as_deref(), Some(&block(Source::Dac, 0).samples[0][..]));
-    assert_eq!(ins.sources["ff"].last_sample.as_deref(), Some(&block(Source::Ff, 19).samples[99][..]));
+    assert_eq!(
+        ins.sources["dac"].first_sample.as_deref(),
+        Some(&block(Source::Dac, 0).samples[0][..])
+    );
+    assert_eq!(
+        ins.sources["ff"].last_sample.as_deref(),
+        Some(&block(Source::Ff, 19).samples[99][..])
+    );
     assert_eq!(ins.sources["nf"].gaps.len(), 1);
     assert_eq!(ins.sources["nf"].gaps[0].missing_samples, 7);
     assert_eq!(ins.decimated_rows, 20);
     assert_eq!(ins.events, 1);
     assert_eq!(ins.attachments, ["config.toml"]);
     assert_eq!(ins.metadata, ["bench", "bpc"]);
-    let bpc = metadata_of(&buf).into_iter().find(|m| m.name == "bpc").unwrap();
+    let bpc = metadata_of(&buf)
+        .into_iter()
+        .find(|m| m.name == "bpc")
+        .unwrap();
     assert_eq!(bpc.metadata["host"], "testhost");
     assert_eq!(bpc.metadata["file_sequence"], "1");
     assert_eq!(bpc.metadata["start_time"], "2026-12-17T21:04:00.000000000Z");
     // Decimated rows are JSON with nulls for missing quantities.
-    let row = messages_of(&buf).into_iter().find(|m| m.0 == "/bpc/decimated").unwrap();
+    let row = messages_of(&buf)
+        .into_iter()
+        .find(|m| m.0 == "/bpc/decimated")
+        .unwrap();
     let v: serde_json::Value = serde_json::from_slice(&row.2).unwrap();
     assert_eq!(v["x_m"], 1e-6);
     assert!(v["nf"].is_null());
@@ -168,7 +206,10 @@ fn files_rotate_by_data_time_and_size_and_each_carries_the_context() {
         let ins = inspect(f).unwrap();
         assert_eq!(ins.attachments, ["config.toml"]);
         assert_eq!(ins.metadata, ["bench", "bpc"]);
-        let bpc = metadata_of(&buf).into_iter().find(|m| m.name == "bpc").unwrap();
+        let bpc = metadata_of(&buf)
+            .into_iter()
+            .find(|m| m.name == "bpc")
+            .unwrap();
         assert_eq!(bpc.metadata["file_sequence"], (i + 1).to_string());
         assert_eq!(bpc.metadata.contains_key("previous_file"), i > 0);
     }
@@ -192,7 +233,10 @@ fn files_rotate_by_data_time_and_size_and_each_carries_the_context() {
         let buf = std::fs::read(f).unwrap();
         let data_end = mcap::read::footer(&buf).unwrap().summary_start;
         // The data section passes the limit by at most one block (~2 KiB).
-        assert!(data_end < 8 * 1024 + 2 * 1024, "{f:?}: data section of {data_end} bytes");
+        assert!(
+            data_end < 8 * 1024 + 2 * 1024,
+            "{f:?}: data section of {data_end} bytes"
+        );
         total += inspect(f).unwrap().sources["psd"].blocks;
     }
     assert_eq!(total, 60);
@@ -214,7 +258,10 @@ fn start_and_stop_make_separate_files() {
         let ins = inspect(f).unwrap();
         assert!(ins.complete);
         assert_eq!(ins.sources["nf"].blocks, 1);
-        assert_eq!(ins.sources["nf"].first_sample.as_deref(), Some(&block(Source::Nf, seq).samples[0][..]));
+        assert_eq!(
+            ins.sources["nf"].first_sample.as_deref(),
+            Some(&block(Source::Nf, seq).samples[0][..])
+        );
     }
 }
 
@@ -233,10 +280,19 @@ fn sample_file() -> Vec<u8> {
     let mut f = McapFile::create(Cursor::new(Vec::new()), &cfg, &context(), &info).unwrap();
     for seq in 0..12 {
         f.write(&Item::Raw(block(Source::Ff, seq))).unwrap();
-        f.write(&Item::Decimated(DecimatedRow { time_ns: T0 + seq * 1_000_000, ..Default::default() })).unwrap();
-    }
-    f.write(&Item::Event(Event { time_ns: T0, level: Level::Info, name: "x".into(), message: "y".into() }))
+        f.write(&Item::Decimated(DecimatedRow {
+            time_ns: T0 + seq * 1_000_000,
+            ..Default::default()
+        }))
         .unwrap();
+    }
+    f.write(&Item::Event(Event {
+        time_ns: T0,
+        level: Level::Info,
+        name: "x".into(),
+        message: "y".into(),
+    }))
+    .unwrap();
     f.finish().unwrap().0.into_inner()
 }
 
@@ -244,7 +300,11 @@ fn sample_file() -> Vec<u8> {
 fn a_cut_file_reads_up_to_its_last_complete_chunk_and_recovers() {
     let full = sample_file();
     let summary = mcap::Summary::read(&full).unwrap().unwrap();
-    assert!(summary.chunk_indexes.len() >= 6, "{} chunks", summary.chunk_indexes.len());
+    assert!(
+        summary.chunk_indexes.len() >= 6,
+        "{} chunks",
+        summary.chunk_indexes.len()
+    );
     let chunk_messages: Vec<(u64, Vec<Msg>)> = summary
         .chunk_indexes
         .iter()
@@ -271,17 +331,26 @@ fn a_cut_file_reads_up_to_its_last_complete_chunk_and_recovers() {
     cut_points.dedup();
     for cut in cut_points {
         let part = &full[..cut];
-        let expected: Vec<Msg> =
-            chunk_messages.iter().filter(|(end, _)| *end as usize <= cut).flat_map(|(_, m)| m.clone()).collect();
+        let expected: Vec<Msg> = chunk_messages
+            .iter()
+            .filter(|(end, _)| *end as usize <= cut)
+            .flat_map(|(_, m)| m.clone())
+            .collect();
         // The mcap crate's own reader gets exactly the messages of the complete chunks.
-        let read: Vec<Msg> = match mcap::MessageStream::new_with_options(part, Options::IgnoreEndMagic.into()) {
-            Ok(stream) => stream
-                .map_while(Result::ok)
-                .map(|m| (m.channel.topic.clone(), m.log_time, m.data.into_owned()))
-                .collect(),
-            Err(_) => Vec::new(),
-        };
-        assert_eq!(read, expected, "MessageStream, cut at {cut} of {}", full.len());
+        let read: Vec<Msg> =
+            match mcap::MessageStream::new_with_options(part, Options::IgnoreEndMagic.into()) {
+                Ok(stream) => stream
+                    .map_while(Result::ok)
+                    .map(|m| (m.channel.topic.clone(), m.log_time, m.data.into_owned()))
+                    .collect(),
+                Err(_) => Vec::new(),
+            };
+        assert_eq!(
+            read,
+            expected,
+            "MessageStream, cut at {cut} of {}",
+            full.len()
+        );
         // recover (on a subset of cuts: it writes files).
         if cut % 5 == 0 || cut < 64 || cut + 1 == full.len() {
             let input = dir.join(format!("cut-{cut}.mcap"));
@@ -292,8 +361,15 @@ fn a_cut_file_reads_up_to_its_last_complete_chunk_and_recovers() {
                     assert_eq!(r.messages as usize, expected.len(), "recover, cut at {cut}");
                     assert_eq!(r.input.input_bytes as usize, cut);
                     let out = std::fs::read(&output).unwrap();
-                    assert!(mcap::Summary::read(&out).unwrap().is_some(), "cut {cut}: output has a summary");
-                    assert_eq!(messages_of(&out), expected, "recovered messages, cut at {cut}");
+                    assert!(
+                        mcap::Summary::read(&out).unwrap().is_some(),
+                        "cut {cut}: output has a summary"
+                    );
+                    assert_eq!(
+                        messages_of(&out),
+                        expected,
+                        "recovered messages, cut at {cut}"
+                    );
                     let ins = inspect(&output).unwrap();
                     assert!(ins.complete && ins.has_summary);
                     let attachments: Vec<&str> = summary
@@ -334,7 +410,10 @@ fn garbage_is_an_error_not_a_panic() {
     let junk = dir.join("junk.mcap");
     std::fs::write(&junk, b"this is not an mcap file at all").unwrap();
     assert!(matches!(inspect(&junk), Err(RecorderError::NotMcap { .. })));
-    assert!(matches!(recover(&junk, &dir.join("out.mcap")), Err(RecorderError::NotMcap { .. })));
+    assert!(matches!(
+        recover(&junk, &dir.join("out.mcap")),
+        Err(RecorderError::NotMcap { .. })
+    ));
     let missing = dir.join("missing.mcap");
     let err = inspect(&missing).unwrap_err();
     assert!(err.to_string().contains("missing.mcap"), "{err}");
@@ -348,31 +427,39 @@ fn garbage_is_an_error_not_a_panic() {
     assert!(ins.stopped_because.is_some());
 }
 
+/// A one-shot gate: the writer says it entered, then waits for release.
+type Gate = Arc<Mutex<Option<(mpsc::Sender<()>, mpsc::Receiver<()>)>>>;
+/// The in-memory files made so far.
+type MemFiles = Arc<Mutex<Vec<(PathBuf, Arc<Mutex<Vec<u8>>>)>>>;
+
 /// In-memory files; writes fail while `full` is set; the first write may wait on a gate.
 #[derive(Clone, Default)]
 struct MemSink {
-    files: Arc<Mutex<Vec<(PathBuf, Arc<Mutex<Vec<u8>>>)>>>,
+    files: MemFiles,
     full: Arc<AtomicBool>,
-    gate: Option<Arc<Mutex<Option<(mpsc::Sender<()>, mpsc::Receiver<()>)>>>>,
+    gate: Option<Gate>,
 }
 
 struct MemFile {
     data: Arc<Mutex<Vec<u8>>>,
     pos: usize,
     full: Arc<AtomicBool>,
-    gate: Option<Arc<Mutex<Option<(mpsc::Sender<()>, mpsc::Receiver<()>)>>>>,
+    gate: Option<Gate>,
 }
 
 impl Write for MemFile {
     fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
-        if let Some(gate) = self.gate.take() {
-            if let Some((entered, release)) = gate.lock().unwrap().take() {
-                entered.send(()).unwrap();
-                release.recv().unwrap();
-            }
+        if let Some(gate) = self.gate.take()
+            && let Some((entered, release)) = gate.lock().unwrap().take()
+        {
+            entered.send(()).unwrap();
+            release.recv().unwrap();
         }
         if self.full.load(Ordering::SeqCst) {
-            return Err(io::Error::new(io::ErrorKind::StorageFull, "no space left on device"));
+            return Err(io::Error::new(
+                io::ErrorKind::StorageFull,
+                "no space left on device",
+            ));
         }
         let mut d = self.data.lock().unwrap();
         let end = self.pos + buf.len();
@@ -404,11 +491,22 @@ impl Seek for MemFile {
 impl FileSink for MemSink {
     fn create(&mut self, path: &Path) -> io::Result<Box<dyn WriteSeek>> {
         if self.full.load(Ordering::SeqCst) {
-            return Err(io::Error::new(io::ErrorKind::StorageFull, "no space left on device"));
+            return Err(io::Error::new(
+                io::ErrorKind::StorageFull,
+                "no space left on device",
+            ));
         }
         let data = Arc::new(Mutex::new(Vec::new()));
-        self.files.lock().unwrap().push((path.to_path_buf(), data.clone()));
-        Ok(Box::new(MemFile { data, pos: 0, full: self.full.clone(), gate: self.gate.clone() }))
+        self.files
+            .lock()
+            .unwrap()
+            .push((path.to_path_buf(), data.clone()));
+        Ok(Box::new(MemFile {
+            data,
+            pos: 0,
+            full: self.full.clone(),
+            gate: self.gate.clone(),
+        }))
     }
 }
 
@@ -422,7 +520,10 @@ impl MemSink {
 fn a_full_queue_drops_and_counts_without_blocking() {
     let (entered_tx, entered_rx) = mpsc::channel();
     let (release_tx, release_rx) = mpsc::channel();
-    let sink = MemSink { gate: Some(Arc::new(Mutex::new(Some((entered_tx, release_rx))))), ..Default::default() };
+    let sink = MemSink {
+        gate: Some(Arc::new(Mutex::new(Some((entered_tx, release_rx))))),
+        ..Default::default()
+    };
     let dir = tmp("queue");
     let mut cfg = config(&dir);
     cfg.queue_capacity = 8;
@@ -449,7 +550,10 @@ fn a_full_queue_drops_and_counts_without_blocking() {
     assert!(ins.complete);
     assert_eq!(ins.sources["nf"].blocks, 9, "block 0 and the 8 queued ones");
     // Blocks 9..=13 were dropped: the file's last block is 8.
-    assert_eq!(ins.sources["nf"].last_sample.as_deref(), Some(&block(Source::Nf, 8).samples[99][..]));
+    assert_eq!(
+        ins.sources["nf"].last_sample.as_deref(),
+        Some(&block(Source::Nf, 8).samples[99][..])
+    );
 }
 
 #[test]
@@ -470,9 +574,15 @@ fn a_full_disk_is_counted_and_recording_resumes_in_a_new_file() {
     }
     let s = e.stats().clone();
     assert_eq!(s.write_errors_total, 1, "{s:?}");
-    assert!(s.last_error.as_deref().unwrap().contains("no space left"), "{s:?}");
+    assert!(
+        s.last_error.as_deref().unwrap().contains("no space left"),
+        "{s:?}"
+    );
     assert!(s.file.is_none());
-    assert_eq!(s.dropped_total, 10, "the failed block and the ones waiting for the retry");
+    assert_eq!(
+        s.dropped_total, 10,
+        "the failed block and the ones waiting for the retry"
+    );
     // The retry (1 s of data time later) fails too: counted, backoff doubles.
     e.item(&Item::Raw(block(Source::Nf, 110)));
     assert_eq!(e.stats().write_errors_total, 2);

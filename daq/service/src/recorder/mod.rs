@@ -121,13 +121,18 @@ pub enum RecorderError {
     #[error("cannot start the recorder's writer thread: {0}")]
     Thread(std::io::Error),
     /// The writer thread panicked (a bug); the files it wrote stay on disk.
-    #[error("the recorder's writer thread panicked; files in {dir} may lack a summary (run `bpc-daqd recover`)")]
+    #[error(
+        "the recorder's writer thread panicked; files in {dir} may lack a summary (run `bpc-daqd recover`)"
+    )]
     WriterPanicked {
         /// The recording directory.
         dir: PathBuf,
     },
 }
 
+// Control commands are rare and items are the payload: boxing items would cost
+// an allocation per item on the acquisition path for nothing.
+#[allow(clippy::large_enum_variant)]
 enum Command {
     Item(Item),
     Start,
@@ -181,7 +186,10 @@ impl Shared {
                 }
                 return command;
             }
-            q = self.ready.wait(q).unwrap_or_else(|poisoned| poisoned.into_inner());
+            q = self
+                .ready
+                .wait(q)
+                .unwrap_or_else(|poisoned| poisoned.into_inner());
         }
     }
 }
@@ -195,15 +203,23 @@ pub struct Recorder {
 
 impl std::fmt::Debug for Recorder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Recorder").field("dir", &self.dir).field("status", &self.status()).finish()
+        f.debug_struct("Recorder")
+            .field("dir", &self.dir)
+            .field("status", &self.status())
+            .finish()
     }
 }
 
 impl Recorder {
     /// Start the writer thread (not recording until [`Recorder::start_recording`]).
-    pub fn spawn(config: RecorderConfig, context: RecordingContext) -> Result<Recorder, RecorderError> {
-        std::fs::create_dir_all(&config.dir)
-            .map_err(|source| RecorderError::Io { path: config.dir.clone(), source })?;
+    pub fn spawn(
+        config: RecorderConfig,
+        context: RecordingContext,
+    ) -> Result<Recorder, RecorderError> {
+        std::fs::create_dir_all(&config.dir).map_err(|source| RecorderError::Io {
+            path: config.dir.clone(),
+            source,
+        })?;
         Recorder::spawn_with_sink(config, context, Box::new(DiskSink))
     }
 
@@ -248,7 +264,11 @@ impl Recorder {
                 }
             })
             .map_err(RecorderError::Thread)?;
-        Ok(Recorder { shared, thread: Some(thread), dir })
+        Ok(Recorder {
+            shared,
+            thread: Some(thread),
+            dir,
+        })
     }
 
     /// Begin writing files (the next item opens a new file).
@@ -289,7 +309,12 @@ impl Recorder {
     pub fn status(&self) -> RecorderStatus {
         let (depth, lag) = {
             let q = lock(&self.shared.queue);
-            (q.items as u64, q.commands.front().map_or(0.0, |(at, _)| at.elapsed().as_secs_f64()))
+            (
+                q.items as u64,
+                q.commands
+                    .front()
+                    .map_or(0.0, |(at, _)| at.elapsed().as_secs_f64()),
+            )
         };
         let w = lock(&self.shared.writer).clone();
         RecorderStatus {
@@ -312,9 +337,13 @@ impl Recorder {
     }
 
     fn join(&mut self) -> Result<Vec<PathBuf>, RecorderError> {
-        let Some(thread) = self.thread.take() else { return Ok(Vec::new()) };
+        let Some(thread) = self.thread.take() else {
+            return Ok(Vec::new());
+        };
         self.shared.push(Command::Shutdown);
-        thread.join().map_err(|_| RecorderError::WriterPanicked { dir: self.dir.clone() })
+        thread.join().map_err(|_| RecorderError::WriterPanicked {
+            dir: self.dir.clone(),
+        })
     }
 }
 
@@ -329,6 +358,8 @@ impl Drop for Recorder {
 
 /// Convenience for callers: [`recover`] into `<input stem>.recovered.mcap` beside the input.
 pub fn recovered_path(input: &Path) -> PathBuf {
-    let stem = input.file_stem().map_or_else(|| "recording".into(), |s| s.to_string_lossy().into_owned());
+    let stem = input
+        .file_stem()
+        .map_or_else(|| "recording".into(), |s| s.to_string_lossy().into_owned());
     input.with_file_name(format!("{stem}.recovered.mcap"))
 }

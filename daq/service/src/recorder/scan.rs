@@ -66,11 +66,18 @@ fn scan<'a>(
     let mut schemas: HashMap<u16, Arc<Schema<'static>>> = HashMap::new();
     let mut channels: HashMap<u16, Arc<Channel<'static>>> = HashMap::new();
     let mut pos = MAGIC.len();
-    let mut end = ScanEnd { input_bytes: buf.len() as u64, valid_bytes: pos as u64, complete: false, stopped_because: None };
+    let mut end = ScanEnd {
+        input_bytes: buf.len() as u64,
+        valid_bytes: pos as u64,
+        complete: false,
+        stopped_because: None,
+    };
     let mut seen_header = false;
     loop {
         if pos == buf.len() {
-            end.stopped_because = Some(format!("the file ends at byte {pos} without a footer (cut short)"));
+            end.stopped_because = Some(format!(
+                "the file ends at byte {pos} without a footer (cut short)"
+            ));
             break;
         }
         if buf.len() - pos < 9 {
@@ -82,16 +89,22 @@ fn scan<'a>(
         len_bytes.copy_from_slice(&buf[pos + 1..pos + 9]);
         let len = u64::from_le_bytes(len_bytes);
         let body_start = pos + 9;
-        let Some(body_end) = usize::try_from(len).ok().and_then(|l| body_start.checked_add(l)).filter(|&e| e <= buf.len())
+        let Some(body_end) = usize::try_from(len)
+            .ok()
+            .and_then(|l| body_start.checked_add(l))
+            .filter(|&e| e <= buf.len())
         else {
-            end.stopped_because =
-                Some(format!("the record at byte {pos} (opcode 0x{op:02x}) needs {len} bytes, the file ends first"));
+            end.stopped_because = Some(format!(
+                "the record at byte {pos} (opcode 0x{op:02x}) needs {len} bytes, the file ends first"
+            ));
             break;
         };
         let record = match mcap::parse_record(op, &buf[body_start..body_end]) {
             Ok(r) => r,
             Err(e) => {
-                end.stopped_because = Some(format!("the record at byte {pos} (opcode 0x{op:02x}) is broken: {e}"));
+                end.stopped_because = Some(format!(
+                    "the record at byte {pos} (opcode 0x{op:02x}) is broken: {e}"
+                ));
                 break;
             }
         };
@@ -116,7 +129,8 @@ fn scan<'a>(
                             Ok(Some(f)) => found.push(f),
                             Ok(None) => {}
                             Err(e) => {
-                                stop = Some(format!("the chunk at byte {pos} does not decode: {e}"));
+                                stop =
+                                    Some(format!("the chunk at byte {pos} does not decode: {e}"));
                                 found.clear();
                                 break;
                             }
@@ -163,7 +177,9 @@ fn scan<'a>(
         if footer {
             end.complete = buf.len() - pos == MAGIC.len() && &buf[pos..] == MAGIC;
             if !end.complete {
-                end.stopped_because = Some(format!("the footer at byte {pos} is not followed by the closing magic"));
+                end.stopped_because = Some(format!(
+                    "the footer at byte {pos} is not followed by the closing magic"
+                ));
             }
             break;
         }
@@ -182,7 +198,12 @@ fn link(
             if header.id == 0 {
                 return Err("schema id 0 is invalid".into());
             }
-            let schema = Arc::new(Schema { id: header.id, name: header.name, encoding: header.encoding, data });
+            let schema = Arc::new(Schema {
+                id: header.id,
+                name: header.name,
+                encoding: header.encoding,
+                data,
+            });
             if let Some(old) = schemas.get(&schema.id) {
                 if old != &schema {
                     return Err(format!("schema {} is redefined differently", schema.id));
@@ -195,7 +216,12 @@ fn link(
         Record::Channel(c) => {
             let schema = match c.schema_id {
                 0 => None,
-                id => Some(schemas.get(&id).cloned().ok_or(format!("channel {} uses unknown schema {id}", c.id))?),
+                id => Some(
+                    schemas
+                        .get(&id)
+                        .cloned()
+                        .ok_or(format!("channel {} uses unknown schema {id}", c.id))?,
+                ),
             };
             let channel = Arc::new(Channel {
                 id: c.id,
@@ -231,7 +257,10 @@ fn link(
 }
 
 fn read_input(path: &Path) -> Result<Vec<u8>, RecorderError> {
-    std::fs::read(path).map_err(|source| RecorderError::Io { path: path.to_path_buf(), source })
+    std::fs::read(path).map_err(|source| RecorderError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// What [`recover`] saved.
@@ -256,33 +285,53 @@ pub struct Recovery {
 pub fn recover(input: &Path, output: &Path) -> Result<Recovery, RecorderError> {
     let buf = read_input(input)?;
     check_magic(&buf, input)?;
-    let out_err = |e: mcap::McapError| RecorderError::Mcap { path: output.to_path_buf(), source: e };
+    let out_err = |e: mcap::McapError| RecorderError::Mcap {
+        path: output.to_path_buf(),
+        source: e,
+    };
     let file = std::fs::OpenOptions::new()
         .write(true)
         .create_new(true)
         .open(output)
-        .map_err(|source| RecorderError::Io { path: output.to_path_buf(), source })?;
+        .map_err(|source| RecorderError::Io {
+            path: output.to_path_buf(),
+            source,
+        })?;
     let mut writer = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .profile("")
         .compression_threads(0)
         .create(std::io::BufWriter::new(file))
         .map_err(out_err)?;
-    let mut summary = Recovery { output: output.to_path_buf(), messages: 0, attachments: 0, metadata: 0, input: ScanEnd {
-        input_bytes: 0,
-        valid_bytes: 0,
-        complete: false,
-        stopped_because: None,
-    } };
+    let mut summary = Recovery {
+        output: output.to_path_buf(),
+        messages: 0,
+        attachments: 0,
+        metadata: 0,
+        input: ScanEnd {
+            input_bytes: 0,
+            valid_bytes: 0,
+            complete: false,
+            stopped_because: None,
+        },
+    };
     let end = scan(&buf, input, |found| {
         match found {
             Found::Schema(s) => {
-                writer.add_schema_with_id(s.id, &s.name, &s.encoding, &s.data).map_err(out_err)?;
+                writer
+                    .add_schema_with_id(s.id, &s.name, &s.encoding, &s.data)
+                    .map_err(out_err)?;
             }
             Found::Channel(c) => {
                 let schema_id = c.schema.as_ref().map_or(0, |s| s.id);
                 writer
-                    .add_channel_with_id(c.id, schema_id, &c.topic, &c.message_encoding, &c.metadata)
+                    .add_channel_with_id(
+                        c.id,
+                        schema_id,
+                        &c.topic,
+                        &c.message_encoding,
+                        &c.metadata,
+                    )
                     .map_err(out_err)?;
             }
             Found::Message(m) => {
@@ -302,7 +351,10 @@ pub fn recover(input: &Path, output: &Path) -> Result<Recovery, RecorderError> {
     })?;
     writer.finish().map_err(out_err)?;
     let mut inner = writer.into_inner();
-    std::io::Write::flush(&mut inner).map_err(|source| RecorderError::Io { path: output.to_path_buf(), source })?;
+    std::io::Write::flush(&mut inner).map_err(|source| RecorderError::Io {
+        path: output.to_path_buf(),
+        source,
+    })?;
     summary.input = end;
     Ok(summary)
 }
@@ -380,10 +432,20 @@ pub fn inspect(path: &Path) -> Result<Inspection, RecorderError> {
                     out.decimated_rows += 1;
                 } else if topic == schema::EVENTS_TOPIC {
                     out.events += 1;
-                } else if m.channel.schema.as_ref().is_some_and(|s| s.name == schema::RAW_SCHEMA_NAME) {
-                    let block = RawBlockProto::decode(m.data.as_ref()).map_err(|e| RecorderError::BadMessage {
-                        path: path.to_path_buf(),
-                        why: format!("a {topic} message (log time {}) is not a bpc.RawBlock: {e}", m.log_time),
+                } else if m
+                    .channel
+                    .schema
+                    .as_ref()
+                    .is_some_and(|s| s.name == schema::RAW_SCHEMA_NAME)
+                {
+                    let block = RawBlockProto::decode(m.data.as_ref()).map_err(|e| {
+                        RecorderError::BadMessage {
+                            path: path.to_path_buf(),
+                            why: format!(
+                                "a {topic} message (log time {}) is not a bpc.RawBlock: {e}",
+                                m.log_time
+                            ),
+                        }
                     })?;
                     let width = block.channels.max(1) as usize;
                     if block.samples.len() % width != 0 {
@@ -396,7 +458,9 @@ pub fn inspect(path: &Path) -> Result<Inspection, RecorderError> {
                             ),
                         });
                     }
-                    let missing_blocks = match last_sequence.insert(block.source.clone(), block.sequence) {
+                    let missing_blocks = match last_sequence
+                        .insert(block.source.clone(), block.sequence)
+                    {
                         Some(previous) => block.sequence.saturating_sub(previous.saturating_add(1)),
                         None => 0,
                     };
@@ -408,7 +472,8 @@ pub fn inspect(path: &Path) -> Result<Inspection, RecorderError> {
                         entry.first_sample = block.samples.get(..width).map(<[i32]>::to_vec);
                     }
                     if block.samples.len() >= width {
-                        entry.last_sample = Some(block.samples[block.samples.len() - width..].to_vec());
+                        entry.last_sample =
+                            Some(block.samples[block.samples.len() - width..].to_vec());
                     }
                     if block.gap_before > 0 || missing_blocks > 0 {
                         entry.gaps.push(GapMark {

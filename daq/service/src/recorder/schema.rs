@@ -9,8 +9,8 @@
 
 use prost::Message as _;
 use prost_types::field_descriptor_proto::{Label, Type};
-use prost_types::{FieldDescriptorProto, FileDescriptorProto, FileDescriptorSet};
 use prost_types::{DescriptorProto, FieldOptions};
+use prost_types::{FieldDescriptorProto, FileDescriptorProto, FileDescriptorSet};
 
 use crate::stream::{DecimatedRow, Event, Level, RawBlock, Source};
 
@@ -110,7 +110,12 @@ impl RawBlockProto {
             gap_before: block.gap_before,
             flags: u32::from(block.flags),
             volts_per_count: block.volts_per_count,
-            channel_names: block.source.channel_names().iter().map(|s| s.to_string()).collect(),
+            channel_names: block
+                .source
+                .channel_names()
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
             channels: CHANNELS_PER_SAMPLE,
             samples: block.samples.iter().flatten().copied().collect(),
         }
@@ -139,7 +144,11 @@ pub fn raw_descriptor_set() -> FileDescriptorSet {
     let field = |&(name, number, ty, repeated): &(&str, i32, Type, bool)| FieldDescriptorProto {
         name: Some(name.to_string()),
         number: Some(number),
-        label: Some(if repeated { Label::Repeated } else { Label::Optional } as i32),
+        label: Some(if repeated {
+            Label::Repeated
+        } else {
+            Label::Optional
+        } as i32),
         r#type: Some(ty as i32),
         json_name: Some(json_name(name)),
         options: (repeated && ty != Type::String).then(|| FieldOptions {
@@ -390,7 +399,10 @@ mod tests {
                     }
                     continue;
                 }
-                (ty, wire) => panic!("field {} of type {ty:?} sent with wire type {wire}", field.name()),
+                (ty, wire) => panic!(
+                    "field {} of type {ty:?} sent with wire type {wire}",
+                    field.name()
+                ),
             };
             match field.name() {
                 "source" => assert_eq!(value, "psd"),
@@ -461,14 +473,21 @@ mod tests {
     #[test]
     fn decimated_nulls_are_allowed_by_the_schema() {
         let row = DecimatedRow::default();
-        let v: serde_json::Value = serde_json::from_slice(&encode_decimated(&row).unwrap()).unwrap();
+        let v: serde_json::Value =
+            serde_json::from_slice(&encode_decimated(&row).unwrap()).unwrap();
         let schema = decimated_json_schema();
         let props = schema["properties"].as_object().unwrap();
         for (key, value) in v.as_object().unwrap() {
-            let prop = props.get(key).unwrap_or_else(|| panic!("{key} not in schema"));
+            let prop = props
+                .get(key)
+                .unwrap_or_else(|| panic!("{key} not in schema"));
             if value.is_null() {
-                let allows = prop["type"].as_array().is_some_and(|t| t.contains(&"null".into()))
-                    || prop["enum"].as_array().is_some_and(|e| e.contains(&serde_json::Value::Null));
+                let allows = prop["type"]
+                    .as_array()
+                    .is_some_and(|t| t.contains(&"null".into()))
+                    || prop["enum"]
+                        .as_array()
+                        .is_some_and(|e| e.contains(&serde_json::Value::Null));
                 assert!(allows, "{key} is null but the schema does not allow it");
             }
         }

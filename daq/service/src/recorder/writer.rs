@@ -114,35 +114,59 @@ impl<W: Write + Seek> McapFile<W> {
         info: &FileInfo,
     ) -> Result<McapFile<W>, McapError> {
         let size = Arc::new(AtomicU64::new(0));
-        let counted = Counted { inner: w, pos: 0, size: size.clone() };
+        let counted = Counted {
+            inner: w,
+            pos: 0,
+            size: size.clone(),
+        };
         let mut writer = WriteOptions::new()
             .compression(Some(Compression::Zstd))
             .profile("")
-            .library(format!("bpc-daqd/{} {}", env!("CARGO_PKG_VERSION"), mcap::LIBRARY_IDENTIFIER))
+            .library(format!(
+                "bpc-daqd/{} {}",
+                env!("CARGO_PKG_VERSION"),
+                mcap::LIBRARY_IDENTIFIER
+            ))
             // Chunks end only where this file decides (size or data time), see `write`.
             .chunk_size(None)
             .compression_threads(0)
             .create(counted)?;
-        let raw_schema = writer.add_schema(schema::RAW_SCHEMA_NAME, "protobuf", &schema::raw_schema_data())?;
+        let raw_schema = writer.add_schema(
+            schema::RAW_SCHEMA_NAME,
+            "protobuf",
+            &schema::raw_schema_data(),
+        )?;
         let decimated_schema = writer.add_schema(
             schema::DECIMATED_SCHEMA_NAME,
             "jsonschema",
             schema::decimated_json_schema().to_string().as_bytes(),
         )?;
-        let log_schema =
-            writer.add_schema(schema::LOG_SCHEMA_NAME, "jsonschema", schema::log_json_schema().to_string().as_bytes())?;
+        let log_schema = writer.add_schema(
+            schema::LOG_SCHEMA_NAME,
+            "jsonschema",
+            schema::log_json_schema().to_string().as_bytes(),
+        )?;
         let mut raw_channels = [0u16; 4];
         for source in Source::ALL {
             let metadata = BTreeMap::from([
                 ("source".to_string(), source.name().to_string()),
-                ("channel_names".to_string(), source.channel_names().join(",")),
+                (
+                    "channel_names".to_string(),
+                    source.channel_names().join(","),
+                ),
                 ("unit".to_string(), source.unit().to_string()),
             ]);
-            raw_channels[source.index()] =
-                writer.add_channel(raw_schema, &schema::raw_topic(source), "protobuf", &metadata)?;
+            raw_channels[source.index()] = writer.add_channel(
+                raw_schema,
+                &schema::raw_topic(source),
+                "protobuf",
+                &metadata,
+            )?;
         }
-        let decimated_channel = writer.add_channel(decimated_schema, DECIMATED_TOPIC, "json", &BTreeMap::new())?;
-        let events_channel = writer.add_channel(log_schema, EVENTS_TOPIC, "json", &BTreeMap::new())?;
+        let decimated_channel =
+            writer.add_channel(decimated_schema, DECIMATED_TOPIC, "json", &BTreeMap::new())?;
+        let events_channel =
+            writer.add_channel(log_schema, EVENTS_TOPIC, "json", &BTreeMap::new())?;
         for (name, media_type, data) in &context.attachments {
             writer.attach(&Attachment {
                 log_time: info.start_ns,
@@ -153,21 +177,33 @@ impl<W: Write + Seek> McapFile<W> {
             })?;
         }
         for (name, pairs) in &context.metadata {
-            writer.write_metadata(&Metadata { name: name.clone(), metadata: pairs.iter().cloned().collect() })?;
+            writer.write_metadata(&Metadata {
+                name: name.clone(),
+                metadata: pairs.iter().cloned().collect(),
+            })?;
         }
         let mut bpc = BTreeMap::from([
             ("service".to_string(), "bpc-daqd".to_string()),
-            ("service_version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+            (
+                "service_version".to_string(),
+                env!("CARGO_PKG_VERSION").to_string(),
+            ),
             ("host".to_string(), info.host.clone()),
             ("file_sequence".to_string(), info.sequence.to_string()),
             ("start_time".to_string(), utc_rfc3339(info.start_ns)),
             ("start_time_ns".to_string(), info.start_ns.to_string()),
-            ("service_start_time".to_string(), utc_rfc3339(info.service_start_ns)),
+            (
+                "service_start_time".to_string(),
+                utc_rfc3339(info.service_start_ns),
+            ),
         ]);
         if let Some(previous) = &info.previous {
             bpc.insert("previous_file".to_string(), previous.clone());
         }
-        writer.write_metadata(&Metadata { name: "bpc".to_string(), metadata: bpc })?;
+        writer.write_metadata(&Metadata {
+            name: "bpc".to_string(),
+            metadata: bpc,
+        })?;
         writer.flush()?;
         Ok(McapFile {
             writer,
@@ -190,18 +226,33 @@ impl<W: Write + Seek> McapFile<W> {
     /// the last flush.
     pub fn write(&mut self, item: &Item) -> Result<(), McapError> {
         let (channel_id, data) = match item {
-            Item::Raw(block) => (self.raw_channels[block.source.index()], schema::encode_raw(block)),
-            Item::Decimated(row) => (self.decimated_channel, schema::encode_decimated(row).map_err(json_error)?),
-            Item::Event(event) => (self.events_channel, schema::encode_event(event).map_err(json_error)?),
+            Item::Raw(block) => (
+                self.raw_channels[block.source.index()],
+                schema::encode_raw(block),
+            ),
+            Item::Decimated(row) => (
+                self.decimated_channel,
+                schema::encode_decimated(row).map_err(json_error)?,
+            ),
+            Item::Event(event) => (
+                self.events_channel,
+                schema::encode_event(event).map_err(json_error)?,
+            ),
         };
         let time = item.time_ns();
         let sequence = self.sequences.entry(channel_id).or_insert(0);
-        let header = MessageHeader { channel_id, sequence: *sequence, log_time: time, publish_time: time };
+        let header = MessageHeader {
+            channel_id,
+            sequence: *sequence,
+            log_time: time,
+            publish_time: time,
+        };
         *sequence = sequence.wrapping_add(1);
         self.writer.write_to_known_channel(&header, &data)?;
         self.messages += 1;
         self.open_chunk_bytes += data.len() as u64 + MESSAGE_OVERHEAD;
-        if self.open_chunk_bytes >= self.chunk_bytes || time.saturating_sub(self.last_flush_ns) >= self.flush_interval_ns
+        if self.open_chunk_bytes >= self.chunk_bytes
+            || time.saturating_sub(self.last_flush_ns) >= self.flush_interval_ns
         {
             self.flush()?;
             self.last_flush_ns = time;
@@ -290,7 +341,10 @@ impl FileSink for DiskSink {
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir)?;
         }
-        let file = std::fs::OpenOptions::new().write(true).create_new(true).open(path)?;
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)?;
         Ok(Box::new(io::BufWriter::with_capacity(256 * 1024, file)))
     }
 }
@@ -396,23 +450,27 @@ impl Engine {
         let time = item.time_ns();
         if let Some(open) = &self.open {
             let span = time.saturating_sub(open.file.start_ns());
-            if open.file.bytes() + open.file.pending_bytes() >= self.config.max_file_bytes || span >= duration_ns(self.config.max_file_duration) {
+            if open.file.bytes() + open.file.pending_bytes() >= self.config.max_file_bytes
+                || span >= duration_ns(self.config.max_file_duration)
+            {
                 self.close();
             }
         }
         if self.open.is_none() {
-            if let Some((at, _)) = self.retry {
-                if time < at {
-                    self.stats.dropped_total += 1;
-                    return;
-                }
+            if let Some((at, _)) = self.retry
+                && time < at
+            {
+                self.stats.dropped_total += 1;
+                return;
             }
             if !self.open_file(time) {
                 self.stats.dropped_total += 1;
                 return;
             }
         }
-        let Some(open) = self.open.as_mut() else { return };
+        let Some(open) = self.open.as_mut() else {
+            return;
+        };
         let before = open.file.bytes();
         match open.file.write(item) {
             Ok(()) => {
@@ -447,7 +505,10 @@ impl Engine {
     }
 
     fn refresh(&mut self) {
-        let (bytes, messages) = self.open.as_ref().map_or((0, 0), |o| (o.file.bytes(), o.file.messages()));
+        let (bytes, messages) = self
+            .open
+            .as_ref()
+            .map_or((0, 0), |o| (o.file.bytes(), o.file.messages()));
         self.stats.bytes_written_total = self.finished_bytes + bytes;
         self.stats.messages_total = self.finished_messages + messages;
         self.stats.file = self.open.as_ref().map(|o| o.path.display().to_string());
@@ -457,11 +518,19 @@ impl Engine {
         let mut sequence = self.next_sequence;
         // A name already taken (a previous run in the same second) takes the next number.
         let (path, w) = loop {
-            let name = format!("{}-{}-{:04}.mcap", self.config.prefix, utc_compact(time), sequence);
+            let name = format!(
+                "{}-{}-{:04}.mcap",
+                self.config.prefix,
+                utc_compact(time),
+                sequence
+            );
             let path = self.config.dir.join(name);
             match self.sink.create(&path) {
                 Ok(w) => break (path, w),
-                Err(e) if e.kind() == io::ErrorKind::AlreadyExists && sequence < self.next_sequence + 1000 => {
+                Err(e)
+                    if e.kind() == io::ErrorKind::AlreadyExists
+                        && sequence < self.next_sequence + 1000 =>
+                {
                     sequence += 1;
                 }
                 Err(e) => {
@@ -488,7 +557,10 @@ impl Engine {
                 true
             }
             Err(e) => {
-                self.fail(time, format!("starting {}: {}", path.display(), error_chain(&e)));
+                self.fail(
+                    time,
+                    format!("starting {}: {}", path.display(), error_chain(&e)),
+                );
                 false
             }
         }
@@ -500,7 +572,10 @@ impl Engine {
         if let Some(open) = self.open.take() {
             self.finished_bytes += open.file.bytes();
             self.finished_messages += open.file.messages();
-            self.previous = open.path.file_name().map(|n| n.to_string_lossy().into_owned());
+            self.previous = open
+                .path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned());
             // Dropping the writer may try to write the summary; that error is the same disk's.
             drop(open);
         }
@@ -528,7 +603,10 @@ impl Engine {
                 self.finished_bytes += written;
                 self.finished_messages += messages;
                 let time = 0;
-                self.fail(time, format!("finishing {}: {}", path.display(), error_chain(&e)));
+                self.fail(
+                    time,
+                    format!("finishing {}: {}", path.display(), error_chain(&e)),
+                );
                 // A failed finish does not delay the next file beyond the next item.
                 self.retry = None;
             }
@@ -554,7 +632,15 @@ fn utc_parts(ns: u64) -> (i64, u32, u32, u64, u64, u64, u64) {
     let secs = ns / 1_000_000_000;
     let (y, m, d) = civil((secs / 86_400) as i64);
     let rem = secs % 86_400;
-    (y, m, d, rem / 3600, rem % 3600 / 60, rem % 60, ns % 1_000_000_000)
+    (
+        y,
+        m,
+        d,
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60,
+        ns % 1_000_000_000,
+    )
 }
 
 /// `20261217T210400Z`: a time for file names.
