@@ -97,3 +97,90 @@ async fn a_board_unplugged_at_run_time_is_down_and_the_others_keep_recording() {
     assert!(ff.reconnects_total >= 1, "{ff:?}");
     running.shutdown().await.unwrap();
 }
+
+/// Every NF sample the board put on the bus, decoded by an independent tap on
+/// the same in-process bus, until `stop` fires: index → counts.
+fn tap_nf(
+    bus: &str,
+    mut stop: tokio::sync::oneshot::Receiver<()>,
+) -> tokio::task::JoinHandle<std::collections::BTreeMap<u64, [i32; 4]>> {
+    use bpc_drivers::adc::codec::{AdcMessage, decode};
+    use bpc_drivers::can::{CanBus, CanFilter, LoopbackSocket, OpenOptions};
+    let mut socket = LoopbackSocket::open(
+        bus,
+        &OpenOptions {
+            filters: vec![CanFilter::standard_exact(0x190)],
+            ..OpenOptions::fd()
+        },
+    );
+    tokio::spawn(async move {
+        let mut seen = std::collections::BTreeMap::new();
+        loop {
+            let f = tokio::select! {
+                biased;
+                f = socket.recv() => f,
+                _ = &mut stop => break,
+            };
+            let Ok(f) = f else { break };
+            if let Ok(AdcMessage::Stream(_, s)) = decode(&f) {
+                for (k, v) in s.samples().iter().enumerate() {
+                    seen.insert(s.first_index + k as u64, *v);
+                }
+            }
+        }
+        seen
+    })
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_recording_holds_every_sample_the_board_sent() {
+    use bpc_daqd::recorder::schema::RawBlockProto;
+    use prost::Message as _;
+    let dir = temp_dir("every-sample");
+    let bus = "daqd-test-every-sample";
+    let running = start_virtual(virtual_config(|t| t), bus, &dir).await;
+    let (stop_tap, stop_rx) = tokio::sync::oneshot::channel();
+    let tap = tap_nf(bus, stop_rx);
+    run_for(Duration::from_secs(3)).await;
+    let files = running.shutdown().await.unwrap();
+    stop_tap.send(()).unwrap();
+    let sent = tap.await.unwrap();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let bytes = std::fs::read(&files[0]).unwrap();
+    let summary = mcap::Summary::read(&bytes)
+        .unwrap()
+        .expect("a finished file has a summary");
+    assert!(summary.chunk_indexes.len() > 1, "zstd chunks, indexed");
+    let mut recorded = std::collections::BTreeMap::new();
+    let mut blocks = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic != "/bpc/raw/nf" {
+            continue;
+        }
+        assert_eq!(m.channel.schema.as_ref().unwrap().encoding, "protobuf");
+        let b = RawBlockProto::decode(&m.data[..]).unwrap();
+        assert_eq!(
+            b.sequence, blocks,
+            "no block lost between acquisition and disk"
+        );
+        blocks += 1;
+        for (k, s) in b.samples.chunks(4).enumerate() {
+            let i = b.first_index + k as u64;
+            let prev = recorded.insert(i, [s[0], s[1], s[2], s[3]]);
+            assert!(prev.is_none(), "index {i} recorded twice");
+        }
+    }
+    assert!(recorded.len() > 25_000, "{}", recorded.len());
+    // Every sample the board sent from the first recorded one to the last is
+    // on disk, with its value: nothing dropped, nothing altered.
+    let (first, last) = (
+        *recorded.keys().next().unwrap(),
+        *recorded.keys().next_back().unwrap(),
+    );
+    let sent_span: Vec<_> = sent.range(first..=last).collect();
+    assert_eq!(sent_span.len(), recorded.len());
+    for ((i, a), (j, b)) in sent_span.into_iter().zip(&recorded) {
+        assert_eq!((i, a), (j, b));
+    }
+}
