@@ -37,7 +37,7 @@
 //!
 //! | metric | type | labels | unit | meaning |
 //! | --- | --- | --- | --- | --- |
-//! | `bpc_build_info` | gauge (1) | `version`, `profile` | — | the service's build |
+//! | `bpc_build_info` | gauge (1) | `version` | — | the service's build |
 //! | `bpc_uptime_seconds` | gauge | — | s | time since the service started |
 //! | `bpc_snapshot_timestamp_seconds` | gauge | — | s | when the exported snapshot was taken (Unix time) |
 //! | `bpc_beam_shift_meters` | gauge | `dof` = `x`, `y` | m | mean beam shift at the reference plane over the last update interval |
@@ -387,18 +387,13 @@ fn bool_gauge(b: bool) -> f64 {
 impl Collector for Shared {
     fn encode(&self, mut enc: DescriptorEncoder) -> std::fmt::Result {
         let state = self.lock();
-        let profile = if cfg!(debug_assertions) {
-            "debug"
-        } else {
-            "release"
-        };
         enc.encode_descriptor(
             "bpc_build",
             "The service's build (always 1).",
             None,
             MetricType::Info,
         )?
-        .encode_info(&[("version", env!("CARGO_PKG_VERSION")), ("profile", profile)])?;
+        .encode_info(&[("version", env!("CARGO_PKG_VERSION"))])?;
         let Some(s) = &state.snapshot else {
             return Ok(());
         };
