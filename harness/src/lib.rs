@@ -4,6 +4,8 @@
 //!
 //! - [`calibration`]: PSD, piezo and sensing calibrations over the drivers.
 //! - [`closed_loop`]: the BPC servo closed over the wire in lockstep.
+//! - [`requirements`]: IMC-input requirement curves derived from ITF-input ones.
 
 pub mod calibration;
 pub mod closed_loop;
+pub mod requirements;

@@ -1,5 +1,6 @@
 //! Subcommands of `bpc`, one module each.
 
+pub mod requirements;
 pub mod sim;
 pub mod theory;
 
@@ -15,6 +16,7 @@ pub const EXIT_USAGE: u8 = 2;
 pub enum Command {
     Theory(theory::Args),
     Sim(sim::Args),
+    Requirements(requirements::Args),
 }
 
 impl Command {
@@ -23,6 +25,7 @@ impl Command {
         match self {
             Command::Theory(args) => theory::run(args),
             Command::Sim(args) => sim::run_command(args),
+            Command::Requirements(args) => requirements::run(args),
         }
     }
 }
