@@ -377,6 +377,7 @@ impl RequirementCurve {
 
     /// Parse curve text; `file` names it in errors.
     pub fn parse(text: &str, file: &str) -> Result<RequirementCurve, CurveError> {
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         let mut lines = text
             .split('\n')
             .map(|l| l.strip_suffix('\r').unwrap_or(l))

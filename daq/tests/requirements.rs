@@ -102,7 +102,8 @@ fn ratio_worst_is_the_largest_measured_over_allowed_inside_the_range() {
 
 #[test]
 fn a_file_parses_into_its_header_and_points() {
-    let text = "# bpc requirement curve\r\n# source:  from the paper, Fig. 2 \r\n# plane: itf-input\r\n\
+    // A byte-order mark, CR LF line ends, keys in another order, padding and blank lines.
+    let text = "\u{feff}# bpc requirement curve\r\n# source:  from the paper, Fig. 2 \r\n# plane: itf-input\r\n\
                 # unit: rad/sqrt(Hz)\r\n# quantity: ASD\r\n# dof: theta_x\r\n\r\nfrequency_hz,value\r\n\
                 10, 2e-15\r\n 100 ,3.5e-15\r\n\r\n";
     let c = RequirementCurve::parse(text, "t.csv").unwrap();
