@@ -619,12 +619,12 @@ impl Config {
                 _ => RequirementCurve::load(&c.path(p.get_ref())),
             }
             .map_err(|e| c.at(p, format!("`requirements.{key}`: {e}")))?;
-            if curve.dof.name() != key {
+            if curve.dof().name() != key {
                 return Err(c.at(
                     p,
                     format!(
                         "`requirements.{key}`: the curve is for DOF `{}`, not `{key}`",
-                        curve.dof.name()
+                        curve.dof().name()
                     ),
                 ));
             }

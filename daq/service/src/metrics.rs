@@ -669,6 +669,3 @@ mod tests {
         );
     }
 }
-
-/// The exposition's content type.
-pub const CONTENT_TYPE: &str = "text/plain; version=0.0.4; charset=utf-8";
