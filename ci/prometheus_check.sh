@@ -198,10 +198,14 @@ log "promtool check metrics: ok ($(grep -vc '^#' "$WORK/metrics.txt") samples)"
 
 # --- every dashboard query -------------------------------------------------------------------
 [[ -r "$DASHBOARD" ]] || fail "no dashboard at $DASHBOARD"
-python3 - "$DASHBOARD" "$PROM" "$RATE_INTERVAL" <<'EOF'
-import json, re, sys, urllib.error, urllib.parse, urllib.request
+# Some series need data time before their first value (BLRMS: a 10 s segment;
+# requirement margins: 10 s of spectra): an empty result is asked again, once a
+# second, until the overall deadline; a query error fails at once.
+python3 - "$DASHBOARD" "$PROM" "$RATE_INTERVAL" "$((DEADLINE - SECONDS))" <<'EOF'
+import json, re, sys, time, urllib.error, urllib.parse, urllib.request
 
 dashboard_path, prom, rate_interval = sys.argv[1:4]
+deadline = time.monotonic() + max(float(sys.argv[4]), 1.0)
 with open(dashboard_path) as f:
     dashboard = json.load(f)
 
@@ -252,13 +256,12 @@ for v in dashboard.get("templating", {}).get("list", []):
         if m:
             queries.append((f'variable "{v["name"]}"', f"count by ({m.group(2)}) ({m.group(1)})"))
 
-failures = []
-for where, expr in queries:
+def run(where, expr):
+    """None when the query returns data, else why not (and whether to ask again)."""
     try:
         promql = substitute(expr)
     except KeyError as e:
-        failures.append(f"{where}: {expr}: {e}")
-        continue
+        return f"{where}: {expr}: {e}", False
     url = f"http://{prom}/api/v1/query?" + urllib.parse.urlencode({"query": promql})
     try:
         with urllib.request.urlopen(url, timeout=10) as r:
@@ -266,14 +269,31 @@ for where, expr in queries:
     except urllib.error.HTTPError as e:
         body = json.load(e)
     except Exception as e:
-        failures.append(f"{where}: {promql}: {e}")
-        continue
+        return f"{where}: {promql}: {e}", False
     if body.get("status") != "success":
-        failures.append(f"{where}: {promql}: {body.get('errorType')}: {body.get('error')}")
-        continue
+        return f"{where}: {promql}: {body.get('errorType')}: {body.get('error')}", False
     data = body["data"]
     if data["resultType"] in ("vector", "matrix") and not data["result"]:
-        failures.append(f"{where}: {promql}: empty result")
+        return f"{where}: {promql}: empty result", True
+    return None
+
+pending = list(queries)
+failures = []
+while True:
+    empty = []
+    for where, expr in pending:
+        r = run(where, expr)
+        if r is None:
+            continue
+        msg, again = r
+        (empty if again else failures).append((where, expr, msg))
+    if not empty or time.monotonic() >= deadline:
+        failures += empty
+        break
+    print(f"prometheus_check: {len(empty)} queries have no data yet; asking again", file=sys.stderr)
+    pending = [(w, e) for w, e, _ in empty]
+    time.sleep(1.0)
+failures = [m for _, _, m in failures]
 
 for f in failures:
     print(f"prometheus_check: query FAILED: {f}", file=sys.stderr)

@@ -21,5 +21,8 @@ RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked --quiet
 step "cargo test (host suite)"
 cargo test --workspace --locked
 
+step "bpc-daqd: a real Prometheus scrapes the service; promtool; every Grafana panel query"
+BPC_DAQD=target/debug/bpc-daqd ci/prometheus_check.sh
+
 step "vcan suite (real kernel SocketCAN: native, or in a User-Mode Linux guest)"
 ci/vcan.sh

@@ -13,6 +13,10 @@
 //! - Requirement margin: Welch ASD with 1 s segments over 10 s, then the
 //!   largest ASD / requirement ratio over the curve's frequencies that the ASD
 //!   covers; recomputed every 10 s of data.
+//!
+//! A segment that holds a missing sample gives no spectral value (counted in
+//! [`Monitor::skipped_segments`]); the last value stands until a whole
+//! segment comes.
 
 use bpc_daq::requirements::RequirementCurve;
 use bpc_daq::servo::quadrant::{QuadrantSignals, normalise};
@@ -98,6 +102,8 @@ pub struct Monitor {
     sums: [Mean; 2],
     status: BeamStatus,
     scratch: [Vec<f64>; 4],
+    skipped_blrms: u64,
+    skipped_welch: u64,
 }
 
 impl std::fmt::Debug for Monitor {
@@ -151,6 +157,8 @@ impl Monitor {
             sums: Default::default(),
             status: BeamStatus::default(),
             scratch: Default::default(),
+            skipped_blrms: 0,
+            skipped_welch: 0,
         })
     }
 
@@ -267,9 +275,16 @@ impl Monitor {
         let n = self.scratch[0].len() as u64;
         for k in 0..4 {
             let status = &mut self.status;
+            let skipped = &mut self.skipped_blrms;
             self.blrms[k].push(&self.scratch[k], |_, rms| {
                 for (b, v) in rms.iter().enumerate() {
-                    status.blrms[k][b] = v.is_finite().then_some(*v);
+                    // A segment with a missing sample gives no value: the last
+                    // one stays, and the skip is counted.
+                    if v.is_finite() {
+                        status.blrms[k][b] = Some(*v);
+                    } else {
+                        *skipped += 1;
+                    }
                 }
             });
             self.welch[k].push(&self.scratch[k]);
@@ -278,20 +293,25 @@ impl Monitor {
         if self.margin_samples >= self.margin_len {
             self.margin_samples = 0;
             for k in 0..4 {
-                let (ratio, at) = match (&self.config.requirements[k], self.welch[k].asd()) {
-                    (Some(curve), Ok(asd)) if self.welch[k].averages() > 0 => {
-                        match curve.ratio_worst(&asd.frequency_hz, &asd.value) {
-                            Some((r, f)) => (Some(r), Some(f)),
-                            None => (None, None),
-                        }
-                    }
-                    _ => (None, None),
-                };
-                self.status.requirement_ratio[k] = ratio;
-                self.status.requirement_worst_hz[k] = at;
+                // Welch skips segments with a missing sample; with none left
+                // the last margin stays.
+                if let (Some(curve), Ok(asd)) = (&self.config.requirements[k], self.welch[k].asd())
+                    && self.welch[k].averages() > 0
+                    && let Some((r, f)) = curve.ratio_worst(&asd.frequency_hz, &asd.value)
+                {
+                    self.status.requirement_ratio[k] = Some(r);
+                    self.status.requirement_worst_hz[k] = Some(f);
+                }
+                self.skipped_welch += self.welch[k].rejected_segments() as u64;
                 self.welch[k].reset();
             }
         }
+    }
+
+    /// Spectral segments skipped because they held a missing sample:
+    /// `(BLRMS values, Welch segments)`.
+    pub fn skipped_segments(&self) -> (u64, u64) {
+        (self.skipped_blrms, self.skipped_welch)
     }
 
     /// The beam aggregates: mean position and sums since the last call, the

@@ -317,9 +317,10 @@ pub async fn start(
                 .update_interval
                 .max(Duration::from_millis(100)),
             // Setpoints go out with every block (0.4 ms at 10 kHz, 4 samples per
-            // frame): 250 ms without one means the host is gone, not late.
+            // frame); the aligner may hold rows for 200 ms while a quadrant
+            // lags: 500 ms without one means the host is gone, not late.
             watchdog: Watchdog {
-                timeout_s: 0.25,
+                timeout_s: 0.5,
                 hold_s: 0.1,
                 ramp_v_per_s: 10.0,
             },

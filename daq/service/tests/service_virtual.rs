@@ -22,13 +22,13 @@ fn device(s: &bpc_daqd::status::Snapshot, source: Source) -> bpc_daqd::status::D
 async fn every_board_streams_and_the_servo_locks_the_beam() {
     let dir = temp_dir("locks");
     let running = start_virtual(virtual_config(|t| t), "daqd-test-locks", &dir).await;
-    run_for(Duration::from_secs(6)).await;
+    run_for(Duration::from_secs(12)).await;
     let s = running.snapshot();
     for source in [Source::Nf, Source::Ff, Source::Psd] {
         let d = device(&s, source);
         assert!(d.up, "{d:?}");
-        // 6 s at 10 kHz, less the set-up time.
-        assert!(d.samples_total > 50_000, "{d:?}");
+        // 12 s at 10 kHz, less the set-up time.
+        assert!(d.samples_total > 110_000, "{d:?}");
         assert_eq!((d.gaps_total, d.missing_samples_total), (0, 0), "{d:?}");
     }
     let dac = device(&s, Source::Dac);
@@ -46,6 +46,17 @@ async fn every_board_streams_and_the_servo_locks_the_beam() {
     assert!(pos[2].abs() < 0.35e-6 && pos[3].abs() < 0.35e-6, "{pos:?}");
     // The piezos moved off their zero voltages to hold it.
     assert!(s.piezo.command_v.iter().all(Option::is_some));
+    // BLRMS (10 s segments) and the margins (10 s of spectra) are known by now.
+    assert!(
+        s.beam.blrms.iter().flatten().all(Option::is_some),
+        "{:?}",
+        s.beam.blrms
+    );
+    assert!(
+        s.beam.requirement_ratio.iter().all(Option::is_some),
+        "{:?}",
+        s.beam
+    );
     running.shutdown().await.unwrap();
 }
 

@@ -12,7 +12,8 @@
 //! for; a board that falls more than `max_lag` samples behind the others is
 //! not waited for either (its samples in that stretch are `None` in the rows,
 //! and arrive late only in its raw blocks). A gap is a run of `None`, never
-//! interpolated.
+//! interpolated. The quadrants are waited for longer than the PSD: the servo
+//! needs both, and a row without one of them is a period the loop holds.
 
 use std::collections::VecDeque;
 
@@ -83,6 +84,7 @@ impl AlignedSample {
 #[derive(Debug, Default)]
 struct Lane {
     enabled: bool,
+    max_lag: u64,
     up: bool,
     queue: VecDeque<(u64, [i32; 4])>,
     /// One past the last index received.
@@ -94,22 +96,18 @@ struct Lane {
 pub struct Aligner {
     lanes: [Lane; 3],
     next: Option<u64>,
-    max_lag: u64,
 }
 
 impl Aligner {
-    /// An aligner over the boards `enabled[NF, FF, PSD]`; a board more than
-    /// `max_lag` samples behind the newest data is not waited for.
-    pub fn new(enabled: [bool; 3], max_lag: u64) -> Aligner {
+    /// An aligner over the boards `enabled[NF, FF, PSD]`; board `k` more
+    /// than `max_lag[k]` samples behind the newest data is not waited for.
+    pub fn new(enabled: [bool; 3], max_lag: [u64; 3]) -> Aligner {
         let mut lanes: [Lane; 3] = Default::default();
-        for (l, e) in lanes.iter_mut().zip(enabled) {
+        for ((l, e), m) in lanes.iter_mut().zip(enabled).zip(max_lag) {
             l.enabled = e;
+            l.max_lag = m.max(1);
         }
-        Aligner {
-            lanes,
-            next: None,
-            max_lag: max_lag.max(1),
-        }
+        Aligner { lanes, next: None }
     }
 
     /// Mark a board up or down (a down board is not waited for).
@@ -160,10 +158,7 @@ impl Aligner {
             }
             // Every live lane must have reached `next` (or be too far behind).
             let waiting = self.lanes.iter().any(|l| {
-                l.enabled
-                    && l.up
-                    && l.end.is_none_or(|e| e <= next)
-                    && newest - next <= self.max_lag
+                l.enabled && l.up && l.end.is_none_or(|e| e <= next) && newest - next <= l.max_lag
             });
             if waiting {
                 break;
@@ -203,7 +198,7 @@ mod tests {
 
     #[test]
     fn rows_wait_for_every_live_board_and_come_out_in_index_order() {
-        let mut a = Aligner::new([true, true, false], 100);
+        let mut a = Aligner::new([true, true, false], [100; 3]);
         a.push(Source::Nf, 10, &[s(1), s(2), s(3), s(4)]);
         a.push(Source::Ff, 10, &[s(5), s(6)]);
         let rows = drain(&mut a);
@@ -217,7 +212,7 @@ mod tests {
 
     #[test]
     fn a_gap_is_a_run_of_none_never_filled() {
-        let mut a = Aligner::new([true, true, false], 100);
+        let mut a = Aligner::new([true, true, false], [100; 3]);
         a.push(Source::Nf, 0, &[s(1), s(2), s(3), s(4), s(5), s(6)]);
         a.push(Source::Ff, 0, &[s(1)]);
         // FF skips indices 1..4 (a gap the driver reported).
@@ -230,7 +225,7 @@ mod tests {
 
     #[test]
     fn a_down_board_is_not_waited_for_and_a_stalled_one_only_up_to_max_lag() {
-        let mut a = Aligner::new([true, true, true], 8);
+        let mut a = Aligner::new([true, true, true], [8; 3]);
         a.push(Source::Nf, 0, &[s(1); 4]);
         a.push(Source::Ff, 0, &[s(1); 4]);
         // The PSD never sent anything but is enabled and not known down: its
@@ -251,7 +246,7 @@ mod tests {
 
     #[test]
     fn late_samples_of_emitted_rows_are_dropped_not_reordered() {
-        let mut a = Aligner::new([true, true, false], 2);
+        let mut a = Aligner::new([true, true, false], [2; 3]);
         a.set_up(Source::Ff, true); // streaming, but its first frame is late
         a.push(Source::Nf, 0, &[s(1); 10]);
         let rows = drain(&mut a);

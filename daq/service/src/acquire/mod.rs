@@ -124,8 +124,11 @@ impl Core {
         clock: Clock,
     ) -> Core {
         let enabled = [0, 1, 2].map(|i| config.devices[i].is_some());
-        // A board more than 50 ms behind the others is not waited for.
-        let max_lag = (0.05 * config.rate_hz).round() as u64;
+        // A quadrant more than 200 ms behind the others is not waited for
+        // (a scheduling hiccup is shorter; a silent board is down long before
+        // its heartbeat timeout), the PSD not beyond 20 ms.
+        let lag = |s: f64| (s * config.rate_hz).round() as u64;
+        let max_lag = [lag(0.2), lag(0.2), lag(0.02)];
         let start_ns = clock();
         let devices = std::array::from_fn(|i| {
             config.devices[i]
