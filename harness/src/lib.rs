@@ -9,3 +9,4 @@
 pub mod calibration;
 pub mod closed_loop;
 pub mod requirements;
+pub mod verdict;
