@@ -2,6 +2,7 @@
 //! `bpc_daqd` library: arguments, logging, signals, exit codes (0 success,
 //! 1 error such as a bad configuration, 2 usage).
 
+use std::io::Write as _;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -108,8 +109,15 @@ fn recover(file: PathBuf, output: Option<PathBuf>) -> anyhow::Result<()> {
 
 fn inspect(file: PathBuf) -> anyhow::Result<()> {
     let inspection = bpc_daqd::recorder::inspect(&file)?;
-    println!("{}", serde_json::to_string_pretty(&inspection)?);
-    Ok(())
+    let json = serde_json::to_string_pretty(&inspection)?;
+    // `println!` panics when the reader went away (`inspect F | head`); a closed
+    // pipe is the reader's choice, not an error.
+    match writeln!(std::io::stdout().lock(), "{json}") {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(e).context("writing the inspection to stdout")
+        }
+        _ => Ok(()),
+    }
 }
 
 fn run(args: RunArgs) -> anyhow::Result<()> {
