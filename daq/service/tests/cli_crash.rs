@@ -6,7 +6,8 @@
 //! reported written more than a flush interval before the kill; `bpc-daqd
 //! recover` turns it into a file with a summary holding exactly those
 //! messages. SIGTERM instead: exit 0, `recorded PATH` printed, the file
-//! complete with a summary and index.
+//! complete with a summary and index, and `bpc-daqd inspect` of it into a
+//! closed pipe exits 0 without a panic.
 
 mod cli_support;
 
@@ -250,5 +251,19 @@ fn sigterm_finishes_the_file_and_exits_0() {
     assert_eq!(stopped, None);
     assert_eq!(count(&topics), i.messages);
     check_raw_sequences(&topics);
+
+    // `bpc-daqd inspect FILE | head`: a reader that goes away is no error.
+    let mut child = Command::new(BIN)
+        .arg("inspect")
+        .arg(&file)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
