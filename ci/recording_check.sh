@@ -57,10 +57,8 @@ if not (e["complete"] and e["has_summary"] and e["has_chunk_index"]):
 for source in ("nf", "ff", "psd"):
     if e["sources"].get(source, {}).get("samples", 0) == 0:
         problems.append(f"no samples from {source}")
-# The DAC readback can be starved by the servo's setpoints in the first seconds
-# (a known issue of the DAC task): reported, not required.
 if e["sources"].get("dac", {}).get("samples", 0) == 0:
-    print("recording_check: warning: no DAC readback in the recording", file=sys.stderr)
+    sys.exit("recording_check: no DAC readback in the recording (the servo's setpoints get one each)")
 if e["decimated_rows"] == 0:
     problems.append("no decimated rows")
 if problems:

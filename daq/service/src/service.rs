@@ -386,6 +386,7 @@ pub async fn start(
             devices: std::array::from_fn(|i| config.devices[i].as_ref().map(|s| s.to_string())),
             dac_volts_per_count: VOLT_LSB_V,
             rails_v,
+            dac_stride: u64::from(config.acquisition.samples_per_frame),
         },
         monitor,
         core_servo,

@@ -54,20 +54,14 @@ fn count(topics: &Topics) -> u64 {
 }
 
 /// Every raw topic decodes as `bpc.RawBlock`, with `sequence` 0, 1, 2, ... and
-/// its own source; the three ADC boards' topics are there. Returns the
-/// samples per raw topic.
-///
-/// `/bpc/raw/dac` is checked when present but not required: in the first
-/// seconds of a run the DAC task's `biased` select serves the servo's
-/// setpoints first and the readback (what the topic records) rarely gets a
-/// turn (see the report of this branch).
+/// its own source; all four boards' topics are there (the DAC's readback
+/// flows while the servo writes setpoints). Returns the samples per raw topic.
 fn check_raw_sequences(topics: &Topics) -> BTreeMap<String, usize> {
     let mut samples = BTreeMap::new();
     for source in ["nf", "ff", "psd", "dac"] {
         let topic = format!("/bpc/raw/{source}");
         let Some(blocks) = topics.get(&topic) else {
-            assert_eq!(source, "dac", "no {topic} in {:?}", topics.keys());
-            continue;
+            panic!("no {topic} in {:?}", topics.keys());
         };
         assert!(!blocks.is_empty(), "{topic}");
         let mut n = 0;

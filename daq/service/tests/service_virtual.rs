@@ -164,8 +164,15 @@ async fn the_recording_holds_every_sample_the_board_sent() {
     assert!(summary.chunk_indexes.len() > 1, "zstd chunks, indexed");
     let mut recorded = std::collections::BTreeMap::new();
     let mut blocks = 0;
+    let mut dac_blocks = 0;
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
+        if m.channel.topic == "/bpc/raw/dac" {
+            // One readback per setpoint the servo sent: none missing.
+            let b = RawBlockProto::decode(&m.data[..]).unwrap();
+            assert_eq!(b.gap_before, 0, "DAC block {}", b.sequence);
+            dac_blocks += 1;
+        }
         if m.channel.topic != "/bpc/raw/nf" {
             continue;
         }
@@ -183,6 +190,7 @@ async fn the_recording_holds_every_sample_the_board_sent() {
         }
     }
     assert!(recorded.len() > 25_000, "{}", recorded.len());
+    assert!(dac_blocks > 5_000, "{dac_blocks} DAC readbacks");
     // Every sample the board sent from the first recorded one to the last is
     // on disk, with its value: nothing dropped, nothing altered.
     let (first, last) = (

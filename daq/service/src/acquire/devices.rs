@@ -450,14 +450,16 @@ pub async fn run_dac(
                         None => std::future::pending().await,
                     }
                 };
+                // Readback before setpoints: one arrives per setpoint, so
+                // neither starves the other.
                 tokio::select! {
                     biased;
                     _ = stop.wait_for(|s| *s) => Step::Stop,
-                    s = sp => Step::Setpoint(s),
                     r = tokio::time::timeout(plan.poll_interval, drv.next_readback()) => match r {
                         Ok(r) => Step::Readback(r),
                         Err(_) => Step::Quiet,
                     },
+                    s = sp => Step::Setpoint(s),
                 }
             };
             let result = match step {

@@ -79,6 +79,9 @@ pub struct CoreConfig {
     pub dac_volts_per_count: f64,
     /// Rails per axis, for the rail fraction without a servo.
     pub rails_v: [(f64, f64); 4],
+    /// Board samples between two DAC readbacks, nominally (the servo writes
+    /// one setpoint per stream frame: `samples_per_frame`).
+    pub dac_stride: u64,
 }
 
 /// The acquisition core.
@@ -93,6 +96,8 @@ pub struct Core {
     adc_volts_per_count: f64,
     dac_volts_per_count: f64,
     rails_v: [(f64, f64); 4],
+    dac_stride: u64,
+    sent_setpoints: std::collections::VecDeque<u64>,
     devices: [Option<DeviceStatus>; 4],
     identities: [Option<Identity>; 4],
     sequence: [u64; 4],
@@ -150,6 +155,8 @@ impl Core {
             adc_volts_per_count: counts_to_volts(1, config.adc_gain),
             dac_volts_per_count: config.dac_volts_per_count,
             rails_v: config.rails_v,
+            dac_stride: config.dac_stride.max(1),
+            sent_setpoints: std::collections::VecDeque::new(),
             devices,
             identities: Default::default(),
             sequence: [0; 4],
@@ -245,9 +252,18 @@ impl Core {
                 if self.last_dac_index.is_some_and(|last| index <= last) {
                     return; // the same setpoint reported again
                 }
-                let gap = self
-                    .last_dac_index
-                    .map_or(0, |last| index.saturating_sub(last + 1));
+                // One readback per setpoint: a setpoint this core sent whose
+                // readback never came is a missing sample (setpoints from
+                // another host cannot be checked).
+                let stride = self.dac_stride;
+                let mut gap = 0;
+                while self.sent_setpoints.front().is_some_and(|&i| i < index) {
+                    self.sent_setpoints.pop_front();
+                    gap += 1;
+                }
+                if self.sent_setpoints.front() == Some(&index) {
+                    self.sent_setpoints.pop_front();
+                }
                 self.last_dac_index = Some(index);
                 self.time_base.anchor(index, (self.clock)());
                 let counts = readback
@@ -266,8 +282,8 @@ impl Core {
                     sequence: seq,
                     first_index: index,
                     first_time_ns: self.time_base.time_ns(index),
-                    period_ns: self.time_base.period_ns(),
-                    index_stride: 1,
+                    period_ns: self.time_base.period_ns() * stride,
+                    index_stride: stride,
                     gap_before: gap,
                     flags: u16::from(readback.state) << 8 | u16::from(readback.clamped),
                     volts_per_count: self.dac_volts_per_count,
@@ -385,6 +401,11 @@ impl Core {
         if let (Some(s), Some((volts, index))) = (&self.servo, last_output) {
             if s.setpoints.try_send(Setpoint { volts, index }).is_err() {
                 self.setpoints_dropped += 1;
+            } else {
+                if self.sent_setpoints.len() >= 4096 {
+                    self.sent_setpoints.pop_front();
+                }
+                self.sent_setpoints.push_back(index);
             }
             let state = loop_state(s.servo.state());
             if state != self.loop_status.state {

@@ -112,8 +112,14 @@ impl StatusLine {
     }
 }
 
+/// One running service at a time per test binary: each runs a virtual bench
+/// at 10 kHz in real time, and two at once on a small CI machine would starve
+/// each other's heartbeats.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// A running `bpc-daqd`; killed (SIGKILL) and reaped on drop.
 pub struct Daqd {
+    _turn: std::sync::MutexGuard<'static, ()>,
     child: Option<Child>,
     lines: Receiver<String>,
     /// Every stdout line received so far.
@@ -127,6 +133,7 @@ impl Daqd {
     /// Starts `bpc-daqd ARGS` in `dir` (its working directory), stderr into
     /// `dir/stderr.log`.
     pub fn spawn(dir: &Path, args: &[&str]) -> Daqd {
+        let turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
         let stderr = dir.join("stderr.log");
         let mut child = Command::new(BIN)
             .args(args)
@@ -147,6 +154,7 @@ impl Daqd {
             }
         });
         Daqd {
+            _turn: turn,
             child: Some(child),
             lines: rx,
             seen: Vec::new(),
