@@ -135,7 +135,7 @@ pub fn judge(limit: &Limit, marginal: f64, measured: f64) -> (f64, Outcome) {
             }
         }
     };
-    let outcome = if !(ratio <= 1.0) {
+    let outcome = if ratio.is_nan() || ratio > 1.0 {
         Outcome::Fail
     } else if ratio > 1.0 - marginal {
         Outcome::Marginal
