@@ -29,6 +29,10 @@ VCAN_SUITE=(
   "-p bpc-drivers --features vcan --test can_conformance"
   "-p bpc-drivers --features vcan --test vcan_drivers"
   "-p bpc-harness --features vcan --test vcan_bench"
+  # Runs `bpc sim serve` from target/<profile>/bpc, bpc-harness's binary, which
+  # its own build does not produce: it relies on the vcan_bench entry above
+  # (building a crate's test targets builds its binaries too). Keep it after.
+  "-p bpc-daqd --features vcan --test vcan_daqd"
 )
 # Interfaces made for the suite, and their settings (CAN FD needs mtu 72).
 VCAN_IFACES=(vcan0 vcan1)
