@@ -453,11 +453,14 @@ pub async fn run_dac(
                 tokio::select! {
                     biased;
                     _ = stop.wait_for(|s| *s) => Step::Stop,
-                    s = sp => Step::Setpoint(s),
+                    // Readback before setpoints: a setpoint queue that never
+                    // empties (real time) would otherwise starve it. The board
+                    // sends at most one per setpoint, so setpoints still flow.
                     r = tokio::time::timeout(plan.poll_interval, drv.next_readback()) => match r {
                         Ok(r) => Step::Readback(r),
                         Err(_) => Step::Quiet,
                     },
+                    s = sp => Step::Setpoint(s),
                 }
             };
             let result = match step {
