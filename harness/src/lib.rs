@@ -8,5 +8,6 @@
 
 pub mod calibration;
 pub mod closed_loop;
+pub mod report;
 pub mod requirements;
 pub mod verdict;
