@@ -217,7 +217,8 @@ mod tests {
 
     #[test]
     fn inlined_svg_has_no_namespace_reference() {
-        let svg = "<?xml version=\"1.0\"?>\n<svg width=\"1\" xmlns=\"http://www.w3.org/2000/svg\"></svg>";
+        let svg =
+            "<?xml version=\"1.0\"?>\n<svg width=\"1\" xmlns=\"http://www.w3.org/2000/svg\"></svg>";
         assert_eq!(inline_svg(svg), "<svg width=\"1\"></svg>");
     }
 }

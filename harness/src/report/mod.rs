@@ -550,9 +550,18 @@ mod tests {
 
     #[test]
     fn limits_and_locations_read_as_text() {
-        assert_eq!(format_limit(&Limit::Below { max: 4.2e-6 }, "m"), "≤ 4.2e-6 m");
         assert_eq!(
-            format_limit(&Limit::Range { min: 18.0, max: 22.0 }, "Hz"),
+            format_limit(&Limit::Below { max: 4.2e-6 }, "m"),
+            "≤ 4.2e-6 m"
+        );
+        assert_eq!(
+            format_limit(
+                &Limit::Range {
+                    min: 18.0,
+                    max: 22.0
+                },
+                "Hz"
+            ),
             "[18, 22] Hz"
         );
         assert_eq!(format_limit(&Limit::Above { min: 40.0 }, "1"), "≥ 40");
@@ -574,8 +583,10 @@ mod tests {
         assert!(!is_valid_figure_id(""));
         let mut doc = Document::new("t");
         let mut s = Section::new("s");
-        s.figures.push(Figure::single("a", "A", Panel::new("x", "y")));
-        s.figures.push(Figure::single("a", "A", Panel::new("x", "y")));
+        s.figures
+            .push(Figure::single("a", "A", Panel::new("x", "y")));
+        s.figures
+            .push(Figure::single("a", "A", Panel::new("x", "y")));
         doc.sections.push(s);
         assert!(matches!(
             check_figure_ids(&doc),

@@ -435,10 +435,7 @@ where
                 anno.label(s.label.as_str()).legend(move |(x, y)| {
                     EmptyElement::at((x + 10, y))
                         + Circle::new((0, 0), r, c.filled())
-                        + PathElement::new(
-                            vec![(-half, 0), (half, 0)],
-                            c.stroke_width(LINE_WIDTH),
-                        )
+                        + PathElement::new(vec![(-half, 0), (half, 0)], c.stroke_width(LINE_WIDTH))
                 });
             }
         }
