@@ -324,7 +324,7 @@ fn axis_range(panel: &Panel, axis: Axis) -> (f64, f64) {
             take(v);
         }
     }
-    if !(lo <= hi) {
+    if lo > hi {
         return if log { (1.0, 10.0) } else { (0.0, 1.0) };
     }
     if log {
