@@ -237,9 +237,8 @@ fn draw_figure<DB: DrawingBackend>(
     };
     let areas = root.split_evenly((panels.len(), 1));
     let mut geometry = Vec::with_capacity(panels.len());
-    // Colours are assigned across the whole figure, so that a Bode plot's
-    // magnitude and phase of one loop share a colour when given in the
-    // same order in both panels: the palette restarts at each panel.
+    // The palette restarts at each panel, so a Bode plot's magnitude and
+    // phase of one loop share a colour when given in the same order.
     for (i, (panel, area)) in panels.iter().zip(&areas).enumerate() {
         let title = if i == 0 { fig.title.as_str() } else { "" };
         let x = axis_range(panel, Axis::X);
