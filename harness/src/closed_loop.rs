@@ -8,7 +8,7 @@
 //! after `n` → setpoints tagged `n` → SYNC `n + 1`. So the loop has exactly one
 //! sample of delay, like a synchronous DSP at the same rate.
 
-use bpc_daq::servo::{Servo, ServoInput};
+use bpc_daq::servo::{Excitation, Servo, ServoInput};
 use bpc_drivers::adc::codec::counts_to_volts;
 use bpc_drivers::adc::driver::AdcDriver;
 use bpc_drivers::can::CanBus;
@@ -88,11 +88,30 @@ pub async fn run_lockstep<B: CanBus>(
     dac: &mut DacDriver<B>,
     servo: &mut Servo,
     plan: &LockstepPlan,
+    observe: impl FnMut(u64, &Servo),
+) -> Result<LoopStats, CalibrationError> {
+    run_lockstep_excited(nf, ff, dac, servo, plan, |_| Excitation::default(), observe).await
+}
+
+/// [`run_lockstep`] with an excitation: `excite(n)` is what the servo injects
+/// (error and control points, DOF units) in period `n`. It is asked once per
+/// period, before the period's samples are awaited; a lost period does not
+/// step the servo, so its excitation is not applied (the servo's test point
+/// `now` then stays at the last period that ran, which is how an observer
+/// tells the two apart).
+pub async fn run_lockstep_excited<B: CanBus>(
+    nf: &mut AdcDriver<B>,
+    ff: &mut AdcDriver<B>,
+    dac: &mut DacDriver<B>,
+    servo: &mut Servo,
+    plan: &LockstepPlan,
+    mut excite: impl FnMut(u64) -> Excitation,
     mut observe: impl FnMut(u64, &Servo),
 ) -> Result<LoopStats, CalibrationError> {
     const STEP: &str = "lockstep loop";
     let mut stats = LoopStats::default();
     for n in plan.first..plan.first + plan.periods {
+        let excitation = excite(n);
         nf.send_sync(n)
             .await
             .map_err(|e| CalibrationError::device(STEP, "NF board", e))?;
@@ -107,7 +126,7 @@ pub async fn run_lockstep<B: CanBus>(
                     nf_v: sa.map(|c| counts_to_volts(c, plan.adc_gain)),
                     ff_v: sb.map(|c| counts_to_volts(c, plan.adc_gain)),
                 };
-                servo.step(n, &input, &Default::default())
+                servo.step(n, &input, &excitation)
             }
             _ => {
                 stats.lost_periods += 1;
