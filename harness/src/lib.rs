@@ -8,5 +8,6 @@
 
 pub mod calibration;
 pub mod closed_loop;
+pub mod measure;
 pub mod requirements;
 pub mod verdict;

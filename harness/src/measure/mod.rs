@@ -1,0 +1,10 @@
+//! Measurements of the running loop over the wire, as a commissioning crew makes
+//! them: the servo runs in lockstep with the bench ([`crate::closed_loop`]), a
+//! measurement injects through the servo's excitation points and reads its test
+//! points, and the result is compared with the loop model and judged by
+//! [`crate::verdict`] limits carried as data.
+//!
+//! - [`loop_tf`]: the open-loop transfer function per DOF (swept sine, noise
+//!   injection, or with the loop broken), its margins and the model agreement.
+
+pub mod loop_tf;
