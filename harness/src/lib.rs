@@ -2,12 +2,18 @@
 //! acceptance tests, requirement verdicts and reports. The `bpc` binary
 //! (`src/main.rs`) is its command line.
 //!
-//! - [`calibration`]: PSD, piezo and sensing calibrations over the drivers.
+//! - [`calibration`]: PSD, piezo and sensing calibrations over the drivers
+//!   (the 4×4 sensing matrix, actuator responses and hysteresis among them).
 //! - [`closed_loop`]: the BPC servo closed over the wire in lockstep.
+//! - [`measure`]: the loop's transfer function and the acceptance measurements.
+//! - [`verdict`], [`results`]: verdicts against limits declared as data; JUnit and JSON.
+//! - [`report`]: the report of a run (HTML, Markdown, plots).
 //! - [`requirements`]: IMC-input requirement curves derived from ITF-input ones.
 
 pub mod calibration;
 pub mod closed_loop;
+pub mod measure;
 pub mod report;
 pub mod requirements;
+pub mod results;
 pub mod verdict;
