@@ -17,11 +17,18 @@
 //!   [`VirtualBench::advance_to`] — the wall clock for realism and latency tests,
 //!   or tokio's paused clock in tests (deterministic there too).
 //!
+//! Truth tap: [`VirtualBench::record_truth`] keeps the plant's true beam at the
+//! reference plane ([`PlantSample::beam`]) of every step in a bounded buffer
+//! (oldest dropped and counted), for acceptance measurements that must judge
+//! the beam itself rather than the in-loop error. Hosts reach it through the
+//! shell's `BenchCommand` and collect it with [`VirtualBench::take_truth`].
+//!
 //! `shell` is the thin tokio layer that connects a core to a CAN bus (in-process
 //! or SocketCAN) and to byte streams (pseudo-terminals, TCP).
 
 pub mod shell;
 
+use std::collections::VecDeque;
 use std::time::Duration;
 
 use bpc_drivers::can::node::{NodeId, SYNC_ID};
@@ -133,6 +140,23 @@ pub enum BenchError {
     Dac(#[from] DacConfigError),
 }
 
+/// One sample of the truth tap: the true beam at the reference plane.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruthSample {
+    /// Plant sample index ([`PlantSample::index`]; in lockstep, the SYNC that made it).
+    pub index: u64,
+    /// `[x_m, y_m, theta_y_rad, theta_x_rad]`: m, m, rad, rad (the servo's DOF order).
+    pub beam: [f64; 4],
+}
+
+/// The bounded truth buffer.
+#[derive(Debug, Clone)]
+struct TruthTap {
+    capacity: usize,
+    samples: VecDeque<TruthSample>,
+    dropped: u64,
+}
+
 /// The sans-IO virtual bench.
 pub struct VirtualBench {
     plant: Plant,
@@ -143,6 +167,7 @@ pub struct VirtualBench {
     dac: VirtualDacBoard,
     gcs: [GcsController; 2],
     stage: ShotController,
+    truth: Option<TruthTap>,
 }
 
 impl VirtualBench {
@@ -166,6 +191,7 @@ impl VirtualBench {
             dac: VirtualDacBoard::new(DacBoardConfig::for_plant(&cfg), Duration::ZERO)?,
             gcs: [gcs(&cfg.pzt1.x, &cfg.pzt1.y), gcs(&cfg.pzt2.x, &cfg.pzt2.y)],
             stage: ShotController::default(),
+            truth: None,
             plant,
             options,
         })
@@ -174,6 +200,33 @@ impl VirtualBench {
     /// The plant (truth, for tests and reports).
     pub fn plant(&self) -> &Plant {
         &self.plant
+    }
+
+    /// Start recording the true beam of every following step, keeping at most
+    /// `capacity` samples (the oldest are dropped and counted in
+    /// [`VirtualBench::truth_dropped`]). Restarting clears the buffer and the
+    /// count; `capacity` 0 stops recording.
+    pub fn record_truth(&mut self, capacity: usize) {
+        self.truth = (capacity > 0).then(|| TruthTap {
+            capacity,
+            samples: VecDeque::with_capacity(capacity.min(1 << 20)),
+            dropped: 0,
+        });
+    }
+
+    /// The recorded samples, oldest first; the buffer is emptied and recording
+    /// goes on (the drop count is kept). Empty when not recording.
+    pub fn take_truth(&mut self) -> Vec<TruthSample> {
+        self.truth
+            .as_mut()
+            .map(|t| t.samples.drain(..).collect())
+            .unwrap_or_default()
+    }
+
+    /// Samples dropped from the truth buffer because it was full, since
+    /// [`VirtualBench::record_truth`].
+    pub fn truth_dropped(&self) -> u64 {
+        self.truth.as_ref().map_or(0, |t| t.dropped)
     }
 
     /// Set faults of the plant itself.
@@ -236,6 +289,17 @@ impl VirtualBench {
             PiezoDriver::Gcs => [g1[0], g1[1], g2[0], g2[1]],
         };
         let sample: PlantSample = *self.plant.step(volts);
+        if let Some(tap) = self.truth.as_mut() {
+            if tap.samples.len() == tap.capacity {
+                tap.samples.pop_front();
+                tap.dropped += 1;
+            }
+            let b = sample.beam;
+            tap.samples.push_back(TruthSample {
+                index: sample.index,
+                beam: [b.x_m, b.y_m, b.theta_y_rad, b.theta_x_rad],
+            });
+        }
         let t = sample.mirror_tilt_rad;
         let applied = self.plant.piezos().applied_volts();
         self.dac.after_sample(t, applied);
@@ -274,5 +338,47 @@ impl VirtualBench {
             out.extend(self.step());
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_truth_tap_holds_the_plants_beam_of_every_step_and_drops_the_oldest() {
+        let mut bench = VirtualBench::new(&Bench::virgo_lab(), BenchOptions::default()).unwrap();
+        bench.step();
+        assert!(bench.take_truth().is_empty(), "not recording yet");
+        bench.record_truth(5);
+        let mut want = Vec::new();
+        for _ in 0..8 {
+            bench.step();
+            let s = bench.plant().last().unwrap();
+            let b = s.beam;
+            want.push(TruthSample {
+                index: s.index,
+                beam: [b.x_m, b.y_m, b.theta_y_rad, b.theta_x_rad],
+            });
+        }
+        // Capacity 5: the three oldest went, and were counted.
+        assert_eq!(bench.truth_dropped(), 3);
+        let got = bench.take_truth();
+        assert_eq!(got, want[3..]);
+        assert_eq!(got.first().unwrap().index, 5);
+        // Recording goes on after a take; the drop count is kept.
+        bench.step();
+        let last = bench.take_truth();
+        assert_eq!(last.len(), 1);
+        assert_eq!(last[0].index, bench.plant().index());
+        assert_eq!(bench.truth_dropped(), 3);
+        // A lockstep SYNC steps the plant and is tapped too.
+        let sync = CanFrame::classic(CanId::Standard(SYNC_ID), &[]).unwrap();
+        bench.on_can_frame(&sync);
+        assert_eq!(bench.take_truth()[0].index, bench.plant().index());
+        bench.record_truth(0);
+        bench.step();
+        assert!(bench.take_truth().is_empty());
+        assert_eq!(bench.truth_dropped(), 0);
     }
 }
