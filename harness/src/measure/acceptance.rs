@@ -265,7 +265,11 @@ fn spectra_err(what: impl Into<String>) -> impl FnOnce(SpectraError) -> Acceptan
 }
 
 fn asd_unit(dof: Dof) -> &'static str {
-    if dof.is_tilt() { "rad/√Hz" } else { "m/√Hz" }
+    if dof.is_tilt() {
+        "rad/√Hz"
+    } else {
+        "m/√Hz"
+    }
 }
 
 fn rms_unit(dof: Dof) -> &'static str {
