@@ -6,5 +6,10 @@
 //!
 //! - [`loop_tf`]: the open-loop transfer function per DOF (swept sine, noise
 //!   injection, or with the loop broken), its margins and the model agreement.
+//! - [`acceptance`]: pure functions on recorded time series (no I/O): the
+//!   low-frequency accuracy, the detection-band 95 % spectra against the
+//!   requirement curves, the sensing noise; each returns its spectra for
+//!   plotting and its verdicts.
 
+pub mod acceptance;
 pub mod loop_tf;
