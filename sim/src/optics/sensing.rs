@@ -192,43 +192,24 @@ impl SensingMatrix {
         SensingMatrix(m)
     }
 
-    /// The control matrix: the inverse, by Gauss–Jordan elimination with partial
-    /// pivoting.
+    /// The control matrix: the inverse, by LU decomposition with partial
+    /// pivoting (`nalgebra`). Singular when the matrix is zero or not finite,
+    /// or when a pivot is below `1e-14` of the largest entry (a DOF not sensed).
     pub fn control_matrix(&self) -> Result<ControlMatrix, SingularSensing> {
-        let mut a = self.0;
-        let mut inv = [[0.0; 4]; 4];
-        for (i, row) in inv.iter_mut().enumerate() {
-            row[i] = 1.0;
-        }
-        let scale = a.iter().flatten().fold(0.0_f64, |m, v| m.max(v.abs()));
+        let scale = self.0.iter().flatten().fold(0.0_f64, |m, v| m.max(v.abs()));
         if scale == 0.0 || !scale.is_finite() {
             return Err(SingularSensing);
         }
-        for col in 0..4 {
-            let pivot = (col..4)
-                .max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))
-                .unwrap_or(col);
-            if a[pivot][col].abs() <= scale * 1e-14 {
-                return Err(SingularSensing);
-            }
-            a.swap(col, pivot);
-            inv.swap(col, pivot);
-            let p = a[col][col];
-            for k in 0..4 {
-                a[col][k] /= p;
-                inv[col][k] /= p;
-            }
-            for row in 0..4 {
-                if row != col {
-                    let f = a[row][col];
-                    for k in 0..4 {
-                        a[row][k] -= f * a[col][k];
-                        inv[row][k] -= f * inv[col][k];
-                    }
-                }
-            }
+        let m = nalgebra::Matrix4::from_fn(|i, j| self.0[i][j]);
+        let lu = m.lu();
+        let u = lu.u();
+        if (0..4).any(|i| u[(i, i)].abs() <= scale * 1e-14) {
+            return Err(SingularSensing);
         }
-        Ok(ControlMatrix(inv))
+        let inv = lu.try_inverse().ok_or(SingularSensing)?;
+        Ok(ControlMatrix(std::array::from_fn(|i| {
+            std::array::from_fn(|j| inv[(i, j)])
+        })))
     }
 }
 
