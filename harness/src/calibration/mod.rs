@@ -12,14 +12,25 @@
 //!    both mirrors with opposite tilts makes a pure shift `k α₁ l`; the NF
 //!    quadrant's lock-in amplitude over that shift is the NF gain (per m).
 //!
+//! 4. [`sensing_matrix::measure_sensing_matrix`]: the full 4×4 sensing matrix with
+//!    its cross-couplings, one pure DOF at a time on all four quadrant signals;
+//!    its inverse (the control matrix), condition number and decoupling
+//!    ([`matrix`] holds the linear algebra).
+//! 5. [`response::measure_axis_response`]: a piezo axis transfer function by a
+//!    swept sine seen by the PSD (flat-band gain, first resonance);
+//!    [`response::measure_hysteresis`]: its hysteresis loop by an up-down staircase.
+//!
 //! Every step talks to devices only through the drivers (`bpc-drivers`), so the
 //! same code runs against the bench and the virtual bench. Time is counted in
 //! samples of the boards' streams (settling = samples discarded), never slept.
 
 pub mod actuators;
 pub mod fit;
+pub mod matrix;
 pub mod readout;
+pub mod response;
 pub mod sensing;
+pub mod sensing_matrix;
 
 use bpc_drivers::error::{Error as DeviceError, ErrorKind};
 
