@@ -18,8 +18,20 @@ cargo clippy -p bpc-drivers -p bpc-harness --features vcan --all-targets --locke
 step "cargo doc (broken or ambiguous doc links are errors)"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked --quiet
 
+step "Debian tools the tests call (xmllint validates the JUnit results)"
+if ! command -v xmllint >/dev/null; then
+  if [[ $(id -u) -eq 0 ]]; then
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libxml2-utils >/dev/null
+  else
+    echo "xmllint missing: sudo apt-get install libxml2-utils (the JUnit schema test needs it)" >&2
+  fi
+fi
+
 step "cargo test (host suite)"
 cargo test --workspace --locked
+
+step "bpc-daqd: a recording of the service read by the official Python mcap reader"
+BPC_DAQD=target/debug/bpc-daqd ci/recording_check.sh --service
 
 step "bpc-daqd: a real Prometheus scrapes the service; promtool; every Grafana panel query"
 BPC_DAQD=target/debug/bpc-daqd ci/prometheus_check.sh
