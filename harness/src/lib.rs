@@ -11,9 +11,14 @@
 //! - [`requirements`]: IMC-input requirement curves derived from ITF-input ones.
 
 pub mod calibration;
+pub mod calibration_diff;
 pub mod closed_loop;
+pub mod commission;
 pub mod measure;
+pub mod procedure;
 pub mod report;
 pub mod requirements;
 pub mod results;
+pub mod rig;
+pub mod run_dir;
 pub mod verdict;

@@ -244,6 +244,14 @@ impl VirtualBench {
         self.options.clock
     }
 
+    /// Change the clock mode at run time (an in-process host that calibrates
+    /// with free-running streams on a clock, then closes the loop in lockstep).
+    /// The plant's state carries over; in timed mode it follows the clock from
+    /// its present time on.
+    pub fn set_clock(&mut self, clock: ClockMode) {
+        self.options.clock = clock;
+    }
+
     /// The virtual ADC boards `[NF, FF, PSD]`, for fault injection.
     pub fn adc_boards_mut(&mut self) -> [&mut VirtualAdcBoard; 3] {
         [&mut self.nf, &mut self.ff, &mut self.psd]

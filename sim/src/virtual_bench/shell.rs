@@ -112,8 +112,10 @@ pub async fn run_controlled<B: CanBus>(
     }
     drop(tx);
     let mut stats = ShellStats::default();
-    let start = tokio::time::Instant::now() - bench.now();
-    let timed = bench.clock() == ClockMode::Timed;
+    // Virtual time zero on the clock; moved when a command switches the clock
+    // mode, so timed mode always continues from the plant's present time.
+    let mut start = tokio::time::Instant::now() - bench.now();
+    let mut timed = bench.clock() == ClockMode::Timed;
     let mut next_tick = tokio::time::Instant::now() + options.tick;
     for f in bench.poll() {
         match can.send(&f).await {
@@ -137,7 +139,16 @@ pub async fn run_controlled<B: CanBus>(
                 }
                 Err(source) => return Err(ShellError::Can { bus: can.bus_name().to_string(), source }),
             },
-            Some(command) = commands.recv() => command(&mut bench),
+            Some(command) = commands.recv() => {
+                let out = command(&mut bench);
+                let now_timed = bench.clock() == ClockMode::Timed;
+                if now_timed && !timed {
+                    start = tokio::time::Instant::now() - bench.now();
+                    next_tick = tokio::time::Instant::now() + options.tick;
+                }
+                timed = now_timed;
+                out
+            }
             Some((port, bytes)) = rx.recv() => {
                 stats.serial_bytes_in += bytes.len() as u64;
                 let reply = bench.on_serial(port, &bytes);
