@@ -60,20 +60,20 @@ pub fn diff(a: &Calibration, b: &Calibration, t: &Tolerances) -> Vec<Compared> {
             b: vb,
             difference: vb - va,
             allowed,
-            differs: !((vb - va).abs() <= allowed),
+            differs: (vb - va).abs().is_nan() || (vb - va).abs() > allowed,
         });
     };
     with_sigma("psd_m_per_unit".into(), a.psd_m_per_unit, b.psd_m_per_unit);
-    for i in 0..4 {
+    for (i, axis) in AXES.iter().enumerate() {
         with_sigma(
-            format!("piezo_rad_per_v.{}", AXES[i]),
+            format!("piezo_rad_per_v.{axis}"),
             a.piezo_rad_per_v[i],
             b.piezo_rad_per_v[i],
         );
     }
-    for k in 0..4 {
+    for (k, dof) in DOFS.iter().enumerate() {
         with_sigma(
-            format!("sensing_gain.{}", DOFS[k]),
+            format!("sensing_gain.{dof}"),
             a.sensing_gain[k],
             b.sensing_gain[k],
         );
@@ -86,16 +86,16 @@ pub fn diff(a: &Calibration, b: &Calibration, t: &Tolerances) -> Vec<Compared> {
             b: vb,
             difference: vb - va,
             allowed,
-            differs: !((vb - va).abs() <= allowed),
+            differs: (vb - va).abs().is_nan() || (vb - va).abs() > allowed,
         });
     };
-    for i in 0..4 {
-        plain(format!("centred_v.{}", AXES[i]), a.centred_v[i], b.centred_v[i]);
+    for (i, axis) in AXES.iter().enumerate() {
+        plain(format!("centred_v.{axis}"), a.centred_v[i], b.centred_v[i]);
     }
-    for r in 0..4 {
+    for (r, dof) in DOFS.iter().enumerate() {
         for c in 0..4 {
             plain(
-                format!("control_matrix.{}.{c}", DOFS[r]),
+                format!("control_matrix.{dof}.{c}"),
                 a.control_matrix[r][c],
                 b.control_matrix[r][c],
             );
@@ -144,7 +144,11 @@ mod tests {
         b.sensing_gain[3].0 += 3.1 * 5.0 * 2f64.sqrt();
         b.control_matrix[0][0] *= 1.01;
         let d = diff(&a, &b, &Tolerances::default());
-        let differs: Vec<_> = d.iter().filter(|c| c.differs).map(|c| c.name.as_str()).collect();
+        let differs: Vec<_> = d
+            .iter()
+            .filter(|c| c.differs)
+            .map(|c| c.name.as_str())
+            .collect();
         assert_eq!(differs, ["sensing_gain.theta_x", "control_matrix.x.0"]);
     }
 }

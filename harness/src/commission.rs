@@ -23,6 +23,7 @@ use bpc_sim::optics::sensing::SensingMatrix;
 use bpc_sim::theory::Theory;
 use serde::Serialize;
 
+use crate::calibration::CalibrationError;
 use crate::calibration::actuators::{
     PiezoCalibration, PiezoPlan, PsdCalibration, PsdPlan, RelaxPlan, calibrate_piezo_axis,
     calibrate_psd, relax_hysteresis,
@@ -31,7 +32,6 @@ use crate::calibration::readout::Boards;
 use crate::calibration::sensing::{
     CentringPlan, LinePlan, SensingGain, calibrate_far_field, calibrate_near_field, centre_beam,
 };
-use crate::calibration::CalibrationError;
 use crate::closed_loop::LoopCalibration;
 use crate::procedure::{Check, Procedure};
 use crate::rig::Rig;
@@ -136,7 +136,10 @@ pub async fn calibrate(
 
     // 1. PSD.
     progress.doing("PSD: stepping the stage under the PSD");
-    rig.psd.start().await.map_err(|e| CalibrationError::device("PSD calibration", "PSD board", e))?;
+    rig.psd
+        .start()
+        .await
+        .map_err(|e| CalibrationError::device("PSD calibration", "PSD board", e))?;
     let psd_cal: PsdCalibration = calibrate_psd(
         &mut rig.stage,
         &mut rig.psd,
@@ -158,11 +161,18 @@ pub async fn calibrate(
     ));
 
     // 2. Piezo axes.
-    rig.dac.arm().await.map_err(|e| CalibrationError::device("piezo calibration", "piezo DAC", e))?;
-    let nominal = [plant.pzt1.x, plant.pzt1.y, plant.pzt2.x, plant.pzt2.y].map(|a| a.gain_rad_per_v);
+    rig.dac
+        .arm()
+        .await
+        .map_err(|e| CalibrationError::device("piezo calibration", "piezo DAC", e))?;
+    let nominal =
+        [plant.pzt1.x, plant.pzt1.y, plant.pzt2.x, plant.pzt2.y].map(|a| a.gain_rad_per_v);
     let mut piezo: Vec<PiezoCalibration> = Vec::new();
     for axis in 0..4 {
-        progress.doing(&format!("piezo {}: voltage staircase seen by the PSD", AXES[axis]));
+        progress.doing(&format!(
+            "piezo {}: voltage staircase seen by the PSD",
+            AXES[axis]
+        ));
         let mut boards = Boards {
             adcs: vec![("PSD board", &mut rig.psd)],
             dac: &mut rig.dac,
@@ -209,7 +219,10 @@ pub async fn calibrate(
         )
         .await?;
     }
-    rig.psd.stop().await.map_err(|e| CalibrationError::device("piezo calibration", "PSD board", e))?;
+    rig.psd
+        .stop()
+        .await
+        .map_err(|e| CalibrationError::device("piezo calibration", "PSD board", e))?;
 
     // 3. Sensing.
     let s = &c.sensing;
@@ -247,25 +260,45 @@ pub async fn calibrate(
     rig.psd.start().await.map_err(dev("PSD board"))?;
     let mut gains: [Option<SensingGain>; 4] = [None; 4];
     for (axis, dof) in [(2usize, 2usize), (3, 3)] {
-        progress.doing(&format!("FF gain: a {} Hz tilt on Pzt2 ({})", s.line_hz, DOFS[dof]));
+        progress.doing(&format!(
+            "FF gain: a {} Hz tilt on Pzt2 ({})",
+            s.line_hz, DOFS[dof]
+        ));
         let mut boards = Boards {
             adcs: vec![("PSD board", &mut rig.psd), ("FF board", &mut rig.ff)],
             dac: &mut rig.dac,
         };
-        gains[dof] =
-            Some(calibrate_far_field(&mut boards, axis, &psd_cal, &geometry, &line(s.ff_amplitude_v)).await?);
+        gains[dof] = Some(
+            calibrate_far_field(
+                &mut boards,
+                axis,
+                &psd_cal,
+                &geometry,
+                &line(s.ff_amplitude_v),
+            )
+            .await?,
+        );
     }
     rig.ff.stop().await.map_err(dev("FF board"))?;
     rig.nf.start().await.map_err(dev("NF board"))?;
     for (vertical, dof) in [(false, 0usize), (true, 1)] {
-        progress.doing(&format!("NF gain: a pure {} shift from both mirrors", DOFS[dof]));
+        progress.doing(&format!(
+            "NF gain: a pure {} shift from both mirrors",
+            DOFS[dof]
+        ));
         let mut boards = Boards {
             adcs: vec![("PSD board", &mut rig.psd), ("NF board", &mut rig.nf)],
             dac: &mut rig.dac,
         };
         gains[dof] = Some(
-            calibrate_near_field(&mut boards, vertical, &psd_cal, &geometry, &line(s.nf_amplitude_v))
-                .await?,
+            calibrate_near_field(
+                &mut boards,
+                vertical,
+                &psd_cal,
+                &geometry,
+                &line(s.nf_amplitude_v),
+            )
+            .await?,
         );
     }
     rig.nf.stop().await.map_err(dev("NF board"))?;
@@ -288,14 +321,19 @@ pub async fn calibrate(
         ));
     }
     let control = SensingMatrix(sensing).control_matrix().map_err(|e| {
-        CalibrationError::measurement("sensing calibration", format!("the measured sensing matrix: {e}"))
+        CalibrationError::measurement(
+            "sensing calibration",
+            format!("the measured sensing matrix: {e}"),
+        )
     })?;
     Ok((
         Calibration {
             version: CALIBRATION_VERSION,
             bench: rig.bench.name.clone(),
             psd_m_per_unit: (psd_cal.m_per_unit, psd_cal.m_per_unit_sigma),
-            piezo_rad_per_v: std::array::from_fn(|i| (piezo[i].gain_rad_per_v, piezo[i].gain_sigma)),
+            piezo_rad_per_v: std::array::from_fn(|i| {
+                (piezo[i].gain_rad_per_v, piezo[i].gain_sigma)
+            }),
             centred_v: rest,
             sensing_gain: gains.map(|g| (g.gain, g.gain_sigma)),
             sensing_gain_theory: std::array::from_fn(|k| t[k][k]),
@@ -321,7 +359,11 @@ pub struct RunSummary {
 
 impl RunSummary {
     /// A summary of `verdicts` since `start`.
-    pub fn new(verdicts: Vec<Verdict>, stopped_early: Option<String>, start: Instant) -> RunSummary {
+    pub fn new(
+        verdicts: Vec<Verdict>,
+        stopped_early: Option<String>,
+        start: Instant,
+    ) -> RunSummary {
         RunSummary {
             outcome: overall(&verdicts),
             verdicts,

@@ -9,6 +9,9 @@
 //! - [`verdict`], [`results`]: verdicts against limits declared as data; JUnit and JSON.
 //! - [`report`]: the report of a run (HTML, Markdown, plots).
 //! - [`requirements`]: IMC-input requirement curves derived from ITF-input ones.
+//! - [`commission`], [`procedure`], [`rig`], [`run_dir`]: the commissioning run's
+//!   steps, its procedure files, the devices it drives, the directory it writes.
+//! - [`calibration_diff`]: comparing two calibrations with their uncertainties.
 
 pub mod calibration;
 pub mod calibration_diff;

@@ -249,15 +249,21 @@ impl Procedure {
         };
         let c = &p.calibrate;
         if c.psd.positions_m.len() < 3 {
-            return bad("positions_m", "the PSD fit needs at least 3 stage positions");
+            return bad(
+                "positions_m",
+                "the PSD fit needs at least 3 stage positions",
+            );
         }
         if c.actuators.steps_v.len() < 3 || c.actuators.steps_v.windows(2).any(|w| w[1] <= w[0]) {
             return bad("steps_v", "at least 3 voltages, strictly increasing");
         }
         if c.actuators.approach_v >= c.actuators.steps_v[0] {
-            return bad("approach_v", "must be below the first step (a monotonic sweep)");
+            return bad(
+                "approach_v",
+                "must be below the first step (a monotonic sweep)",
+            );
         }
-        if !(c.sensing.line_hz > 0.0) {
+        if c.sensing.line_hz.is_nan() || c.sensing.line_hz <= 0.0 {
             return bad("line_hz", "must be a positive frequency");
         }
         let l = &p.loop_;
@@ -265,11 +271,14 @@ impl Procedure {
             ("shift_frequencies_hz", &l.shift_frequencies_hz),
             ("tilt_frequencies_hz", &l.tilt_frequencies_hz),
         ] {
-            if f.is_empty() || f.iter().any(|x| !(*x > 0.0)) {
+            if f.is_empty() || f.iter().any(|x| x.is_nan() || *x <= 0.0) {
                 return bad(key, "give positive frequencies");
             }
         }
-        if !(p.accept.closed_loop_s >= 1.0 && p.accept.open_loop_s >= 1.0) {
+        if [p.accept.closed_loop_s, p.accept.open_loop_s]
+            .iter()
+            .any(|s| s.is_nan() || *s < 1.0)
+        {
             return bad("closed_loop_s", "acceptance records need at least 1 s each");
         }
         Ok(p)

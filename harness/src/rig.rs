@@ -23,7 +23,9 @@ use bpc_drivers::serial::{BoxedStream, OnceConnector};
 use bpc_drivers::shot::ShotDriver;
 use bpc_sim::bench::Bench;
 use bpc_sim::plant::PlantConfig;
-use bpc_sim::virtual_bench::shell::{BenchCommand, ShellError, ShellOptions, ShellStats, run_controlled};
+use bpc_sim::virtual_bench::shell::{
+    BenchCommand, ShellError, ShellOptions, ShellStats, run_controlled,
+};
 use bpc_sim::virtual_bench::{
     BenchOptions, ClockMode, PiezoDriver, SerialPort, VirtualBench, stage_driver_config,
 };
@@ -132,7 +134,11 @@ impl Rig {
     /// Start the embedded virtual bench of `bench` (timed mode on the
     /// runtime's clock, DAC-driven piezos) on the in-process bus `bus`, and
     /// open every driver on it.
-    pub async fn start_virtual(bench: Bench, seed: u64, bus: &str) -> Result<Rig, CalibrationError> {
+    pub async fn start_virtual(
+        bench: Bench,
+        seed: u64,
+        bus: &str,
+    ) -> Result<Rig, CalibrationError> {
         const STEP: &str = "set-up";
         let vb = VirtualBench::new(
             &bench,

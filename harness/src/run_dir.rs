@@ -102,7 +102,11 @@ impl RunDir {
     }
 
     /// Write a value as pretty JSON.
-    pub fn write_json<T: serde::Serialize>(&self, name: &str, value: &T) -> Result<(), RunDirError> {
+    pub fn write_json<T: serde::Serialize>(
+        &self,
+        name: &str,
+        value: &T,
+    ) -> Result<(), RunDirError> {
         let text = serde_json::to_vec_pretty(value).map_err(|e| RunDirError {
             path: self.join(name),
             source: std::io::Error::other(e),
@@ -142,7 +146,8 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("bpc-run-dir-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let run = RunDir::create(&dir).unwrap();
-        run.write_json("run.json", &serde_json::json!({"a": 1})).unwrap();
+        run.write_json("run.json", &serde_json::json!({"a": 1}))
+            .unwrap();
         assert!(!dir.join("run.partial").exists());
         let back: serde_json::Value = run.read_json("run.json").unwrap();
         assert_eq!(back["a"], 1);

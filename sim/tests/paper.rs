@@ -1,4 +1,4 @@
-//! The paper's reproducible numbers (with DESIGN.md's errata), each against the
+//! The paper's reproducible numbers (with the paper's errata, ARCHITECTURE.md), each against the
 //! paper's own closed form or printed value, never against the code's output.
 
 use bpc_sim::bench::Bench;

@@ -167,7 +167,7 @@ fn slope_matches_a_finite_difference_of_the_2d_integral() {
 
 #[test]
 fn the_power_normalised_slope_peaks_near_352_micrometres() {
-    // DESIGN.md erratum 3: for a = 3.9 mm and 2b = 200 µm the slope peaks near
+    // Erratum E3 (ARCHITECTURE.md): for a = 3.9 mm and 2b = 200 µm the slope peaks near
     // w ≈ 352 µm (not at the paper's 0.8-1 mm).
     let (w, s) = EOS.optimal_radius_m();
     assert!((w - 352e-6).abs() < 1e-6, "optimum at {w}");

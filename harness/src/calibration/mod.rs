@@ -1,6 +1,6 @@
 //! Calibration sequences: from the wire alone, the numbers the loop is built on.
 //!
-//! Order (DESIGN.md §2, paper §IV.A–B):
+//! Order (paper §IV.A–B; ARCHITECTURE.md, "Physics conventions"):
 //! 1. [`actuators::calibrate_psd`]: the PSD on its translation stage, stepped by
 //!    known distances, gives the PSD gain (metres of spot per normalised unit).
 //! 2. [`actuators::calibrate_piezo_axis`]: a voltage staircase on one piezo axis,

@@ -147,7 +147,10 @@ impl Table {
         ] {
             let _ = write!(self.out, "  {label:<16}");
             for col in [2, 3, 0, 1] {
-                let _ = write!(self.out, " {:>10.1}", m[row][col] * UM);
+                // A zero that the inverse leaves as −1e−20 prints as 0.0, not −0.0.
+                let v = m[row][col] * UM;
+                let v = if v.abs() < 0.05 { 0.0 } else { v };
+                let _ = write!(self.out, " {v:>10.1}");
             }
             let _ = writeln!(self.out);
         }

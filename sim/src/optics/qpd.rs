@@ -1,7 +1,7 @@
 //! Quadrant photodiode: the exact response of a Gaussian spot on four segments
 //! separated by a gap, for any spot position (not only small offsets).
 //!
-//! Geometry (paper §III.A.1, with the errata of DESIGN.md §2): each segment spans
+//! Geometry (paper §III.A.1, with the paper's errata E1–E9, ARCHITECTURE.md): each segment spans
 //! `b..a` from the centre in both directions, so the detector is `2a` wide and the
 //! gap between segments is `2b`. The intensity of a spot of radii `(w_x, w_y)`
 //! centred at `(x0, y0)` is `2P/(π w_x w_y) exp(-2(x-x0)²/w_x² - 2(y-y0)²/w_y²)`
