@@ -13,7 +13,7 @@ cargo fmt --all -- --check
 step "cargo clippy (all targets, warnings are errors)"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 # The vcan suite's test targets are behind the `vcan` feature; lint them too.
-cargo clippy -p bpc-drivers -p bpc-harness --features vcan --all-targets --locked -- -D warnings
+cargo clippy -p bpc-drivers -p bpc-harness -p bpc-daqd --features vcan --all-targets --locked -- -D warnings
 
 step "cargo doc (broken or ambiguous doc links are errors)"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked --quiet
