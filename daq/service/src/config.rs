@@ -592,6 +592,18 @@ impl Config {
             engage: raw.servo.engage.unwrap_or(true),
             correctors,
         };
+        let plant_rate = bench.plant.as_ref().map(|p| p.rate_hz);
+        if servo.enabled && plant_rate != Some(rate_hz) {
+            return Err(ConfigError {
+                file: file.to_string(),
+                line: 0,
+                column: 0,
+                message: format!(
+                    "`servo.enabled` needs `acquisition.rate_hz` at the bench's loop rate ({} Hz), the rate the correctors are designed for; found {rate_hz} Hz",
+                    plant_rate.map_or_else(|| "none".to_string(), |r| r.to_string())
+                ),
+            });
+        }
         if servo.enabled && (devices[0].is_none() || devices[1].is_none() || devices[3].is_none()) {
             return Err(ConfigError {
                 file: file.to_string(),

@@ -113,6 +113,17 @@ fn a_value_out_of_range_is_refused() {
 }
 
 #[test]
+fn the_servo_only_runs_at_the_loop_rate() {
+    check(
+        "servo-rate",
+        "[acquisition]\nrate_hz = 1000\ndecimated_rate_hz = 100\n[servo]\nenabled = true\n",
+        expect![[r#"
+            error: $DIR/daq.toml: `servo.enabled` needs `acquisition.rate_hz` at the bench's loop rate (10000 Hz), the rate the correctors are designed for; found 1000 Hz
+        "#]],
+    );
+}
+
+#[test]
 fn a_flush_interval_out_of_range_is_refused() {
     check(
         "flush-interval",

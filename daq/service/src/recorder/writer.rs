@@ -511,7 +511,11 @@ impl Engine {
             .map_or((0, 0), |o| (o.file.bytes(), o.file.messages()));
         self.stats.bytes_written_total = self.finished_bytes + bytes;
         self.stats.messages_total = self.finished_messages + messages;
-        self.stats.file = self.open.as_ref().map(|o| o.path.display().to_string());
+        // The path string changes only with the file: format it then, not per item.
+        let open = self.open.as_ref().map(|o| o.path.as_path());
+        if self.stats.file.as_deref().map(std::path::Path::new) != open {
+            self.stats.file = open.map(|p| p.display().to_string());
+        }
     }
 
     fn open_file(&mut self, time: u64) -> bool {
