@@ -156,6 +156,21 @@ async fn pause(stop: &mut watch::Receiver<bool>, d: Duration) -> bool {
     }
 }
 
+/// Report the board down (`message` gets the retry delay), then wait that
+/// delay or until stopped; true when the task must end (stopped, or the core
+/// is gone).
+async fn down_then_wait(
+    tx: &mpsc::Sender<Input>,
+    source: Source,
+    message: impl FnOnce(Duration) -> String,
+    stats: Option<LinkStats>,
+    backoff: &mut Backoff,
+    stop: &mut watch::Receiver<bool>,
+) -> bool {
+    let d = backoff.take();
+    !say(tx, source, false, message(d), stats).await || pause(stop, d).await
+}
+
 async fn set_up_adc(
     drv: &mut AdcDriver<AnyCanBus>,
     config: &AcquisitionConfig,
@@ -190,16 +205,15 @@ pub async fn run_adc(
         let bus = match selector.open_can(&OpenOptions::fd()) {
             Ok(b) => b,
             Err(e) => {
-                let d = backoff.take();
-                if !say(
+                if down_then_wait(
                     &tx,
                     source,
-                    false,
-                    format!("down: {e}; retry in {d:.1?}"),
+                    |d| format!("down: {e}; retry in {d:.1?}"),
                     None,
+                    &mut backoff,
+                    &mut stop,
                 )
                 .await
-                    || pause(&mut stop, d).await
                 {
                     return;
                 }
@@ -209,16 +223,15 @@ pub async fn run_adc(
         let mut drv = match AdcDriver::new(bus, node(source), link(&config)) {
             Ok(d) => d,
             Err(e) => {
-                let d = backoff.take();
-                if !say(
+                if down_then_wait(
                     &tx,
                     source,
-                    false,
-                    format!("down: {e}; retry in {d:.1?}"),
+                    |d| format!("down: {e}; retry in {d:.1?}"),
                     None,
+                    &mut backoff,
+                    &mut stop,
                 )
                 .await
-                    || pause(&mut stop, d).await
                 {
                     return;
                 }
@@ -242,16 +255,15 @@ pub async fn run_adc(
                 }
             }
             Err(e) => {
-                let d = backoff.take();
-                if !say(
+                if down_then_wait(
                     &tx,
                     source,
-                    false,
-                    format!("down: {e}; retry in {d:.1?}"),
+                    |d| format!("down: {e}; retry in {d:.1?}"),
                     Some(drv.stats()),
+                    &mut backoff,
+                    &mut stop,
                 )
                 .await
-                    || pause(&mut stop, d).await
                 {
                     return;
                 }
@@ -309,16 +321,15 @@ pub async fn run_adc(
                     }
                 }
                 Err(e) => {
-                    let d = backoff.take();
-                    if !say(
+                    if down_then_wait(
                         &tx,
                         source,
-                        false,
-                        format!("down: {e}; reconnect in {d:.1?}"),
+                        |d| format!("down: {e}; reconnect in {d:.1?}"),
                         Some(drv.stats()),
+                        &mut backoff,
+                        &mut stop,
                     )
                     .await
-                        || pause(&mut stop, d).await
                     {
                         return;
                     }
@@ -384,16 +395,15 @@ pub async fn run_dac(
         let mut drv = match opened {
             Ok(d) => d,
             Err(e) => {
-                let d = backoff.take();
-                if !say(
+                if down_then_wait(
                     &tx,
                     source,
-                    false,
-                    format!("down: {e}; retry in {d:.1?}"),
+                    |d| format!("down: {e}; retry in {d:.1?}"),
                     None,
+                    &mut backoff,
+                    &mut stop,
                 )
                 .await
-                    || pause(&mut stop, d).await
                 {
                     return;
                 }
@@ -418,16 +428,15 @@ pub async fn run_dac(
                 }
             }
             Err(e) => {
-                let d = backoff.take();
-                if !say(
+                if down_then_wait(
                     &tx,
                     source,
-                    false,
-                    format!("down: {e}; retry in {d:.1?}"),
+                    |d| format!("down: {e}; retry in {d:.1?}"),
                     Some(drv.stats()),
+                    &mut backoff,
+                    &mut stop,
                 )
                 .await
-                    || pause(&mut stop, d).await
                 {
                     return;
                 }
@@ -515,16 +524,19 @@ pub async fn run_dac(
             if servo && drv.watchdog_trips() > trips {
                 // The board stopped following (its watchdog saw no setpoint in
                 // time) and went SAFE: say so, and arm it again after a pause.
-                let d = backoff.take();
-                if !say(
+                if down_then_wait(
                     &tx,
                     source,
-                    false,
-                    format!("watchdog tripped: outputs at the safe voltages; re-arming in {d:.1?}"),
+                    |d| {
+                        format!(
+                            "watchdog tripped: outputs at the safe voltages; re-arming in {d:.1?}"
+                        )
+                    },
                     Some(drv.stats()),
+                    &mut backoff,
+                    &mut stop,
                 )
                 .await
-                    || pause(&mut stop, d).await
                 {
                     return;
                 }
@@ -572,16 +584,15 @@ pub async fn run_dac(
                     }
                 }
                 Err(e) => {
-                    let d = backoff.take();
-                    if !say(
+                    if down_then_wait(
                         &tx,
                         source,
-                        false,
-                        format!("down: {e}; reconnect in {d:.1?}"),
+                        |d| format!("down: {e}; reconnect in {d:.1?}"),
                         Some(drv.stats()),
+                        &mut backoff,
+                        &mut stop,
                     )
                     .await
-                        || pause(&mut stop, d).await
                     {
                         return;
                     }
