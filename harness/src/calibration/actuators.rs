@@ -156,35 +156,22 @@ pub async fn calibrate_piezo_axis<A: QuadrantAdc, B: CanBus>(
         .await?;
     let mut points = Vec::with_capacity(plan.steps_v.len());
     for &v in &plan.steps_v {
-        let out = volts_at(v);
-        boards
-            .run(STEP, plan.settle_samples, |_| out, |_, _| {})
-            .await?;
-        let (mut sum, mut n) = (0.0, 0u64);
-        boards
-            .run(
+        let mean = boards
+            .mean_psd(
                 STEP,
+                volts_at(v),
+                vertical,
+                plan.settle_samples,
                 plan.average_samples,
-                |_| out,
-                |board, block| {
-                    if board == 0 {
-                        for s in &block.samples {
-                            if let Some((x, y)) = psd(s) {
-                                sum += if vertical { y } else { x };
-                                n += 1;
-                            }
-                        }
-                    }
-                },
             )
-            .await?;
-        if n * 2 < plan.average_samples {
-            return Err(CalibrationError::measurement(
-                STEP,
-                format!("no beam on the PSD with axis {axis} at {v} V: reduce the step range"),
-            ));
-        }
-        let theta = psd_cal.m_per_unit * (sum / n as f64) / geometry.psd_lens_focal_length_m;
+            .await?
+            .ok_or_else(|| {
+                CalibrationError::measurement(
+                    STEP,
+                    format!("no beam on the PSD with axis {axis} at {v} V: reduce the step range"),
+                )
+            })?;
+        let theta = psd_cal.m_per_unit * mean / geometry.psd_lens_focal_length_m;
         points.push((v, theta / geometry.deflection_per_tilt));
     }
     let fit = fit_line(&points).map_err(|e| CalibrationError::measurement(STEP, e.to_string()))?;

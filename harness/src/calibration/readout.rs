@@ -79,4 +79,36 @@ impl<A: QuadrantAdc, B: CanBus> Boards<'_, A, B> {
         }
         Ok(())
     }
+
+    /// Hold `volts`, discard `settle` samples, then average the normalised PSD
+    /// coordinate (y when `vertical`, else x) of the first board over
+    /// `average` samples. `None` when fewer than half of them had a beam.
+    pub async fn mean_psd(
+        &mut self,
+        step: &'static str,
+        volts: [f64; 4],
+        vertical: bool,
+        settle: u64,
+        average: u64,
+    ) -> Result<Option<f64>, CalibrationError> {
+        self.run(step, settle, |_| volts, |_, _| {}).await?;
+        let (mut sum, mut n) = (0.0, 0u64);
+        self.run(
+            step,
+            average,
+            |_| volts,
+            |board, block| {
+                if board == 0 {
+                    for s in &block.samples {
+                        if let Some((x, y)) = psd(s) {
+                            sum += if vertical { y } else { x };
+                            n += 1;
+                        }
+                    }
+                }
+            },
+        )
+        .await?;
+        Ok((n * 2 >= average).then(|| sum / n as f64))
+    }
 }

@@ -287,37 +287,28 @@ pub async fn measure_hysteresis<A: QuadrantAdc, B: CanBus>(
         for (n, i) in order.enumerate() {
             let mut out = plan.rest_v;
             out[axis] = level(i);
-            boards
-                .run(STEP, plan.settle_samples, |_| out, |_, _| {})
-                .await?;
             if !recorded {
+                boards
+                    .run(STEP, plan.settle_samples, |_| out, |_, _| {})
+                    .await?;
                 continue;
             }
-            let (mut sum, mut count) = (0.0, 0u64);
-            boards
-                .run(
+            let mean = boards
+                .mean_psd(
                     STEP,
+                    out,
+                    vertical,
+                    plan.settle_samples,
                     plan.average_samples,
-                    |_| out,
-                    |board, block| {
-                        if board == 0 {
-                            for s in &block.samples {
-                                if let Some((x, y)) = psd(s) {
-                                    sum += if vertical { y } else { x };
-                                    count += 1;
-                                }
-                            }
-                        }
-                    },
                 )
-                .await?;
-            if count * 2 < plan.average_samples {
-                return Err(CalibrationError::measurement(
-                    STEP,
-                    format!("no beam on the PSD at {} V: reduce the range", level(i)),
-                ));
-            }
-            let tilt = to_mirror * sum / count as f64;
+                .await?
+                .ok_or_else(|| {
+                    CalibrationError::measurement(
+                        STEP,
+                        format!("no beam on the PSD at {} V: reduce the range", level(i)),
+                    )
+                })?;
+            let tilt = to_mirror * mean;
             if n <= plan.steps {
                 up[i] = tilt;
             } else {
