@@ -88,8 +88,6 @@ pub struct ServiceConfig {
     pub listen: SocketAddr,
     /// How often aggregates and metrics are brought up to date (≥ 0.1 s).
     pub update_interval: Duration,
-    /// Enables HTTP endpoints that act on hardware; `None` keeps them off.
-    pub control_token: Option<String>,
 }
 
 /// The bench.
@@ -177,7 +175,6 @@ struct RawConfig {
 struct RawService {
     listen: Option<Spanned<String>>,
     update_interval_s: Option<Spanned<f64>>,
-    control_token_file: Option<Spanned<String>>,
 }
 
 #[derive(Deserialize, Default)]
@@ -367,29 +364,6 @@ impl Config {
             0.1,
             (0.1, 60.0),
         )?;
-        let control_token = match &raw.service.control_token_file {
-            None => None,
-            Some(p) => {
-                let path = c.path(p.get_ref());
-                let token = std::fs::read_to_string(&path).map_err(|e| {
-                    c.at(
-                        p,
-                        format!(
-                            "`service.control_token_file`: cannot read {}: {e}",
-                            path.display()
-                        ),
-                    )
-                })?;
-                let token = token.trim().to_string();
-                if token.len() < 16 {
-                    return Err(c.at(
-                        p,
-                        "`service.control_token_file`: the token must be at least 16 characters",
-                    ));
-                }
-                Some(token)
-            }
-        };
 
         // [bench]
         let virtual_bench = raw.bench.virtual_bench.unwrap_or(raw.devices.is_none());
@@ -649,7 +623,6 @@ impl Config {
             service: ServiceConfig {
                 listen,
                 update_interval,
-                control_token,
             },
             bench: BenchConfig {
                 bench,

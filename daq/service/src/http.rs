@@ -8,14 +8,14 @@
 //! | `POST /recording/start` | open a new file and record |
 //! | `POST /recording/stop` | finish the current file |
 //!
-//! Nothing here moves hardware. A route that would (none yet) must check the
-//! control token of `service.control_token_file` with [`authorised`].
+//! Nothing here moves hardware; a route that would must come with an explicit
+//! opt-in and a token check (there is none, so there is no token either).
 
 use std::sync::Arc;
 
 use axum::Router;
 use axum::extract::State;
-use axum::http::{HeaderMap, StatusCode, header};
+use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 
@@ -24,30 +24,17 @@ use crate::service::Shared;
 #[derive(Clone)]
 struct AppState {
     shared: Arc<Shared>,
-    #[allow(dead_code)]
-    token: Option<String>,
 }
 
-/// The routes over the service's shared state; `token` enables control routes.
-pub fn router(shared: Arc<Shared>, token: Option<String>) -> Router {
+/// The routes over the service's shared state.
+pub fn router(shared: Arc<Shared>) -> Router {
     Router::new()
         .route("/metrics", get(metrics))
         .route("/healthz", get(healthz))
         .route("/status", get(status))
         .route("/recording/start", post(recording_start))
         .route("/recording/stop", post(recording_stop))
-        .with_state(AppState { shared, token })
-}
-
-/// Whether a request carries `Authorization: Bearer <token>` for the
-/// configured token (always false without one).
-pub fn authorised(headers: &HeaderMap, token: Option<&str>) -> bool {
-    let Some(token) = token else { return false };
-    headers
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .is_some_and(|given| given.as_bytes() == token.as_bytes())
+        .with_state(AppState { shared })
 }
 
 async fn metrics(State(app): State<AppState>) -> Response {

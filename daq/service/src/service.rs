@@ -449,7 +449,7 @@ pub async fn start(
             })?;
         addr = listener.local_addr().ok();
         let (tx, rx) = oneshot::channel::<()>();
-        let app = crate::http::router(shared.clone(), config.service.control_token.clone());
+        let app = crate::http::router(shared.clone());
         let task = tokio::spawn(async move {
             let serve = axum::serve(listener, app).with_graceful_shutdown(async move {
                 let _ = rx.await;
