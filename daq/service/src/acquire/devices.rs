@@ -156,6 +156,25 @@ async fn pause(stop: &mut watch::Receiver<bool>, d: Duration) -> bool {
     }
 }
 
+/// Report the board up with its identity; false when the core is gone.
+async fn came_up(
+    tx: &mpsc::Sender<Input>,
+    source: Source,
+    state: &str,
+    identity: Identity,
+    stats: LinkStats,
+) -> bool {
+    tx.send(Input::Device {
+        source,
+        up: true,
+        state: state.into(),
+        identity: Some(identity),
+        stats: Some(stats),
+    })
+    .await
+    .is_ok()
+}
+
 /// Report the board down (`message` gets the retry delay), then wait that
 /// delay or until stopped; true when the task must end (stopped, or the core
 /// is gone).
@@ -240,17 +259,7 @@ pub async fn run_adc(
         };
         match set_up_adc(&mut drv, &config).await {
             Ok(identity) => {
-                let ok = tx
-                    .send(Input::Device {
-                        source,
-                        up: true,
-                        state: "streaming".into(),
-                        identity: Some(identity),
-                        stats: Some(drv.stats()),
-                    })
-                    .await
-                    .is_ok();
-                if !ok {
+                if !came_up(&tx, source, "streaming", identity, drv.stats()).await {
                     return;
                 }
             }
@@ -413,17 +422,7 @@ pub async fn run_dac(
         match set_up_dac(&mut drv, &plan, servo).await {
             Ok(identity) => {
                 let state = if servo { "armed" } else { "listening" };
-                let ok = tx
-                    .send(Input::Device {
-                        source,
-                        up: true,
-                        state: state.into(),
-                        identity: Some(identity),
-                        stats: Some(drv.stats()),
-                    })
-                    .await
-                    .is_ok();
-                if !ok {
+                if !came_up(&tx, source, state, identity, drv.stats()).await {
                     return;
                 }
             }
