@@ -354,6 +354,32 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_sync_steps_the_plant_only_once_the_clock_is_switched_to_lockstep() {
+        let timed = BenchOptions {
+            clock: ClockMode::Timed,
+            ..BenchOptions::default()
+        };
+        let mut bench = VirtualBench::new(&Bench::virgo_lab(), timed).unwrap();
+        let sync = |n| bpc_drivers::can::node::Sync { sample_index: n }.encode();
+        bench.on_can_frame(&sync(1));
+        assert_eq!(
+            bench.plant().index(),
+            0,
+            "a timed bench follows its clock, not SYNC"
+        );
+        bench.set_clock(ClockMode::Lockstep);
+        assert_eq!(bench.clock(), ClockMode::Lockstep);
+        bench.on_can_frame(&sync(1));
+        bench.on_can_frame(&sync(2));
+        assert_eq!(bench.plant().index(), 2);
+        // Back to timed: the plant carries on from where it is.
+        bench.set_clock(ClockMode::Timed);
+        bench.on_can_frame(&sync(3));
+        bench.advance_to(Duration::from_secs_f64(5.0 * bench.plant().dt_s()));
+        assert_eq!(bench.plant().index(), 5);
+    }
+
+    #[test]
     fn the_truth_tap_holds_the_plants_beam_of_every_step_and_drops_the_oldest() {
         let mut bench = VirtualBench::new(&Bench::virgo_lab(), BenchOptions::default()).unwrap();
         bench.step();
