@@ -50,6 +50,24 @@ pub enum Dof {
     ThetaX,
 }
 
+/// A DOF is written by its file name (`"x"`, `"theta_y"`, ...).
+impl serde::Serialize for Dof {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Dof {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Dof, D::Error> {
+        let name = <std::borrow::Cow<'de, str>>::deserialize(d)?;
+        Dof::from_name(&name).ok_or_else(|| {
+            serde::de::Error::custom(format!(
+                "unknown DOF `{name}`: want x, y, theta_y or theta_x"
+            ))
+        })
+    }
+}
+
 impl Dof {
     /// The four DOFs in the servo's order.
     pub const ALL: [Dof; 4] = [Dof::X, Dof::Y, Dof::ThetaY, Dof::ThetaX];

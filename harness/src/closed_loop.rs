@@ -93,6 +93,21 @@ pub async fn run_lockstep<B: CanBus>(
     run_lockstep_excited(nf, ff, dac, servo, plan, |_| Excitation::default(), observe).await
 }
 
+/// One period of a lockstep run, as an observer sees it: the servo after the
+/// period, and the raw samples each board gave for it (`None` when lost).
+pub struct Period<'a> {
+    /// SYNC index of the period.
+    pub n: u64,
+    /// The servo after the period.
+    pub servo: &'a Servo,
+    /// NF board sample (its index and counts).
+    pub nf: Option<(u64, [i32; 4])>,
+    /// FF board sample.
+    pub ff: Option<(u64, [i32; 4])>,
+    /// The witness board's sample, when one is read (the PSD).
+    pub witness: Option<(u64, [i32; 4])>,
+}
+
 /// [`run_lockstep`] with an excitation: `excite(n)` is what the servo injects
 /// (error and control points, DOF units) in period `n`. It is asked once per
 /// period, before the period's samples are awaited; a lost period does not
@@ -105,8 +120,29 @@ pub async fn run_lockstep_excited<B: CanBus>(
     dac: &mut DacDriver<B>,
     servo: &mut Servo,
     plan: &LockstepPlan,
-    mut excite: impl FnMut(u64) -> Excitation,
+    excite: impl FnMut(u64) -> Excitation,
     mut observe: impl FnMut(u64, &Servo),
+) -> Result<LoopStats, CalibrationError> {
+    run_lockstep_witnessed(nf, ff, None, dac, servo, plan, excite, |p| {
+        observe(p.n, p.servo)
+    })
+    .await
+}
+
+/// [`run_lockstep_excited`], also reading a `witness` board (sync-triggered,
+/// one sample per frame, started: the PSD, an out-of-loop sensor) in every
+/// period; `observe` sees every board's raw sample. A witness sample that
+/// does not arrive in time is `None` in its period and does not stop the loop.
+#[allow(clippy::too_many_arguments)]
+pub async fn run_lockstep_witnessed<B: CanBus>(
+    nf: &mut AdcDriver<B>,
+    ff: &mut AdcDriver<B>,
+    mut witness: Option<&mut AdcDriver<B>>,
+    dac: &mut DacDriver<B>,
+    servo: &mut Servo,
+    plan: &LockstepPlan,
+    mut excite: impl FnMut(u64) -> Excitation,
+    mut observe: impl FnMut(&Period<'_>),
 ) -> Result<LoopStats, CalibrationError> {
     const STEP: &str = "lockstep loop";
     let mut stats = LoopStats::default();
@@ -117,6 +153,16 @@ pub async fn run_lockstep_excited<B: CanBus>(
             .map_err(|e| CalibrationError::device(STEP, "NF board", e))?;
         let a = sample_at(nf, "NF board", n, plan.sample_timeout, &mut stats).await?;
         let b = sample_at(ff, "FF board", n, plan.sample_timeout, &mut stats).await?;
+        let w = match witness.as_deref_mut() {
+            Some(board) => {
+                let mut ignored = LoopStats::default();
+                let w =
+                    sample_at(board, "witness board", n, plan.sample_timeout, &mut ignored).await?;
+                stats.missing_samples += ignored.missing_samples;
+                w
+            }
+            None => None,
+        };
         let volts = match (a, b) {
             (Some((ia, sa)), Some((ib, sb))) => {
                 if ia != ib {
@@ -137,7 +183,13 @@ pub async fn run_lockstep_excited<B: CanBus>(
             .await
             .map_err(|e| CalibrationError::device(STEP, "piezo DAC", e))?;
         stats.samples += 1;
-        observe(n, servo);
+        observe(&Period {
+            n,
+            servo,
+            nf: a,
+            ff: b,
+            witness: w,
+        });
     }
     Ok(stats)
 }

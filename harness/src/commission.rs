@@ -16,7 +16,16 @@
 //! acceptance (what follows would be judged on a broken base). Every step's
 //! results and verdicts go to the run directory as soon as they exist.
 
+pub mod accept;
+pub mod document;
+pub mod lockstep;
+pub mod loop_step;
+
 use std::time::Instant;
+
+use bpc_daq::requirements::RequirementCurve;
+use bpc_daq::servo::CorrectorSet;
+use bpc_daqd::recorder::RecordingContext;
 
 use bpc_drivers::device::QuadrantAdc;
 use bpc_sim::optics::sensing::SensingMatrix;
@@ -33,8 +42,13 @@ use crate::calibration::sensing::{
     CentringPlan, LinePlan, SensingGain, calibrate_far_field, calibrate_near_field, centre_beam,
 };
 use crate::closed_loop::LoopCalibration;
+use crate::measure::acceptance::{
+    AcceptanceError, AcceptancePlan, JitterPlan, LowFrequencyPlan, Report, SensingPlan,
+};
 use crate::procedure::{Check, Procedure};
+use crate::results::{StepTime, write_json, write_junit};
 use crate::rig::Rig;
+use crate::run_dir::{RunDir, RunDirError, sha256_hex};
 use crate::verdict::{Location, Outcome, Verdict, overall};
 
 /// Version of `calibration.json`'s layout.
@@ -371,4 +385,434 @@ impl RunSummary {
             wall_s: start.elapsed().as_secs_f64(),
         }
     }
+}
+
+/// A step of the run could not be carried out (not a failed verdict: an
+/// error, exit code 1).
+#[derive(Debug, thiserror::Error)]
+pub enum StepError {
+    /// A calibration, the loop or a record failed on the devices or the data.
+    #[error(transparent)]
+    Measurement(#[from] CalibrationError),
+    /// An acceptance measurement could not be computed.
+    #[error("acceptance: {0}")]
+    Acceptance(#[from] AcceptanceError),
+    /// The run directory could not be written.
+    #[error(transparent)]
+    RunDir(#[from] RunDirError),
+}
+
+/// What a run is made of, besides the devices.
+#[derive(Debug, Clone)]
+pub struct RunInputs {
+    /// The procedure.
+    pub procedure: Procedure,
+    /// Its text as read (stored in the run directory, hashed).
+    pub procedure_text: String,
+    /// The bench file's text (stored, hashed).
+    pub bench_text: String,
+    /// Seed of the embedded virtual bench.
+    pub seed: u64,
+    /// The corrector designs of the servo.
+    pub correctors: CorrectorSet,
+    /// The IMC-input requirement curves (ASD), one per DOF.
+    pub curves: Vec<RequirementCurve>,
+    /// Where the curves came from (shown in the report).
+    pub curves_source: String,
+}
+
+/// `run.json`: what was run, on what, and how it ended.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct RunInfo {
+    /// Layout of this file: `bpc-run/1`.
+    pub schema: String,
+    /// The procedure's name.
+    pub procedure: String,
+    /// SHA-256 of `procedure.toml`.
+    pub procedure_sha256: String,
+    /// The bench's name.
+    pub bench: String,
+    /// SHA-256 of `bench.toml`.
+    pub bench_sha256: String,
+    /// Seed of the embedded virtual bench.
+    pub seed: u64,
+    /// Start, seconds since the Unix epoch.
+    pub started_unix_s: f64,
+    /// The devices: `(board, model serial firmware)`.
+    pub devices: Vec<(String, String)>,
+    /// Where the requirement curves came from.
+    pub curves_source: String,
+    /// How it ended: `pass`, `marginal`, `fail`; absent while running or after an error.
+    pub outcome: Option<Outcome>,
+    /// Why the run stopped before acceptance, when it did.
+    pub stopped_early: Option<String>,
+    /// The error that ended it, when one did.
+    pub error: Option<String>,
+    /// Wall time of each phase, s.
+    pub steps: Vec<StepTime>,
+    /// Wall time of the run, s.
+    pub wall_s: Option<f64>,
+}
+
+/// Schema of `run.json`.
+pub const RUN_SCHEMA: &str = "bpc-run/1";
+
+/// `acceptance.json`: the two records' files and the three measurements.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct AcceptanceResults {
+    /// The plan the records were judged with.
+    pub plan: AcceptancePlan,
+    /// Sample rate of the records, Hz.
+    pub rate_hz: f64,
+    /// The closed-loop record.
+    pub closed_loop: accept::RecordFiles,
+    /// The open-loop record.
+    pub open_loop: accept::RecordFiles,
+    /// (a) low-frequency accuracy, (b) detection-band jitter, (c) sensing noise.
+    pub reports: Vec<Report>,
+}
+
+/// The acceptance plan of a procedure on a bench: the bench's low-frequency
+/// budget, the procedure's bands, marginal fractions and limits.
+pub fn acceptance_plan(procedure: &Procedure, bench: &bpc_sim::bench::Bench) -> AcceptancePlan {
+    let a = &procedure.accept;
+    let req = Theory::derive(bench).lf_requirement;
+    AcceptancePlan {
+        marginal: a.band_marginal,
+        low_frequency: LowFrequencyPlan {
+            shift_limit_m: req.shift_m,
+            tilt_limit_rad: req.tilt_rad,
+            segment_s: (a.closed_loop_s / 4.0).clamp(1.0, 10.0),
+            ..LowFrequencyPlan::default()
+        },
+        jitter: JitterPlan {
+            low_hz: a.band_low_hz,
+            ..JitterPlan::default()
+        },
+        sensing: SensingPlan {
+            limit_rad_per_rthz: a.sensing_noise_rad_per_rthz,
+            ..SensingPlan::default()
+        },
+    }
+}
+
+fn write_results(
+    dir: &RunDir,
+    suite: &str,
+    verdicts: &[Verdict],
+    steps: &[StepTime],
+) -> Result<(), RunDirError> {
+    let io = |source| RunDirError {
+        path: dir.join("verdicts.json"),
+        source,
+    };
+    let mut json = Vec::new();
+    write_json(verdicts, suite, steps, &mut json).map_err(io)?;
+    dir.write("verdicts.json", &json)?;
+    let mut xml = Vec::new();
+    write_junit(verdicts, suite, steps, &mut xml).map_err(io)?;
+    dir.write("junit.xml", &xml)
+}
+
+fn now_unix_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// The whole run on `rig`, written to `dir` as it goes: calibrate, close and
+/// measure the loop, accept. A failed verdict in a calibration or the loop
+/// stops the run before acceptance. The report is rendered by the caller
+/// ([`document::build`], [`crate::report::write_report`]) so that
+/// `bpc report RUN` draws the same one again.
+pub async fn run(
+    rig: &mut Rig,
+    inputs: &RunInputs,
+    dir: &RunDir,
+    progress: &mut dyn Progress,
+) -> Result<RunSummary, StepError> {
+    let start = Instant::now();
+    let procedure = &inputs.procedure;
+    let mut info = RunInfo {
+        schema: RUN_SCHEMA.into(),
+        procedure: procedure.name.clone(),
+        procedure_sha256: sha256_hex(&inputs.procedure_text),
+        bench: rig.bench.name.clone(),
+        bench_sha256: sha256_hex(&inputs.bench_text),
+        seed: inputs.seed,
+        started_unix_s: now_unix_s(),
+        devices: rig.identities.boards.clone(),
+        curves_source: inputs.curves_source.clone(),
+        outcome: None,
+        stopped_early: None,
+        error: None,
+        steps: Vec::new(),
+        wall_s: None,
+    };
+    dir.write("procedure.toml", inputs.procedure_text.as_bytes())?;
+    dir.write("bench.toml", inputs.bench_text.as_bytes())?;
+    dir.write_json("run.json", &info)?;
+    let result = run_steps(rig, inputs, dir, progress, &mut info).await;
+    info.wall_s = Some(start.elapsed().as_secs_f64());
+    match &result {
+        Ok(summary) => {
+            info.outcome = Some(summary.outcome);
+            info.stopped_early = summary.stopped_early.clone();
+        }
+        Err(e) => info.error = Some(e.to_string()),
+    }
+    dir.write_json("run.json", &info)?;
+    result.map(|mut s| {
+        s.wall_s = start.elapsed().as_secs_f64();
+        s
+    })
+}
+
+async fn run_steps(
+    rig: &mut Rig,
+    inputs: &RunInputs,
+    dir: &RunDir,
+    progress: &mut dyn Progress,
+    info: &mut RunInfo,
+) -> Result<RunSummary, StepError> {
+    let start = Instant::now();
+    let procedure = &inputs.procedure;
+    let suite = format!("bpc commission ({})", procedure.name);
+    let mut verdicts: Vec<Verdict> = Vec::new();
+    let mut mark = Instant::now();
+    let mut lap = |info: &mut RunInfo, step: &str, dir: &RunDir| -> Result<(), RunDirError> {
+        info.steps.push(StepTime {
+            step: step.to_string(),
+            time_s: mark.elapsed().as_secs_f64(),
+        });
+        mark = Instant::now();
+        dir.write_json("run.json", info)
+    };
+    let stop = |what: &str, verdicts: &[Verdict]| {
+        let failed: Vec<&str> = verdicts
+            .iter()
+            .filter(|v| v.outcome == Outcome::Fail)
+            .map(|v| v.id.as_str())
+            .collect();
+        (!failed.is_empty()).then(|| format!("{what} failed: {}", failed.join(", ")))
+    };
+
+    // 1–3. Calibrate.
+    progress.step(1, 3, "calibrate");
+    let (cal, v) = calibrate(rig, procedure, progress).await?;
+    dir.write_json("calibration.json", &cal)?;
+    verdicts.extend(v);
+    write_results(dir, &suite, &verdicts, &info.steps)?;
+    lap(info, "calibrate", dir)?;
+    if let Some(why) = stop("calibration", &verdicts) {
+        return Ok(RunSummary::new(verdicts, Some(why), start));
+    }
+
+    // 4. The loop.
+    progress.step(2, 3, "loop");
+    progress.doing("switching the boards to the lockstep loop");
+    let mut next_sync = lockstep::enter_lockstep(rig).await?;
+    let mut servo = lockstep::build_servo(&rig.bench, &cal.loop_calibration(), &inputs.correctors)?;
+    let (loop_results, v, closed) = loop_step::run(
+        rig,
+        &mut servo,
+        &mut next_sync,
+        &inputs.correctors,
+        &procedure.loop_,
+        progress,
+    )
+    .await?;
+    dir.write_json("loop.json", &loop_results)?;
+    verdicts.extend(v);
+    write_results(dir, &suite, &verdicts, &info.steps)?;
+    lap(info, "loop", dir)?;
+    if let Some(why) = stop("the loop", &verdicts) {
+        return Ok(RunSummary::new(verdicts, Some(why), start));
+    }
+    if !closed {
+        return Ok(RunSummary::new(
+            verdicts,
+            Some("a loop could not be closed".into()),
+            start,
+        ));
+    }
+
+    // 5. Accept.
+    progress.step(3, 3, "accept");
+    let plan = acceptance_plan(procedure, &rig.bench);
+    let geometry = rig.geometry()?;
+    let scale = accept::PsdScale {
+        m_per_unit: cal.psd_m_per_unit.0,
+        focal_length_m: geometry.psd_lens_focal_length_m,
+    };
+    let bench_name = rig.bench.name.clone();
+    let context = || RecordingContext {
+        attachments: vec![
+            (
+                "procedure.toml".into(),
+                "application/toml".into(),
+                inputs.procedure_text.clone().into_bytes(),
+            ),
+            (
+                "bench.toml".into(),
+                "application/toml".into(),
+                inputs.bench_text.clone().into_bytes(),
+            ),
+        ],
+        metadata: vec![(
+            "bpc-commission".into(),
+            vec![
+                ("procedure".into(), procedure.name.clone()),
+                ("bench".into(), bench_name.clone()),
+                ("seed".into(), inputs.seed.to_string()),
+            ],
+        )],
+    };
+    let a = &procedure.accept;
+    progress.doing(&format!(
+        "closed loop, locked: recording {} s (in-loop error, PSD witness, true beam)",
+        a.closed_loop_s
+    ));
+    let closed_rec = accept::record(
+        rig,
+        &mut servo,
+        &mut next_sync,
+        a.closed_loop_s,
+        scale,
+        &dir.join("raw/closed-loop"),
+        context(),
+        true,
+    )
+    .await?;
+    let closed_files = record_files(dir, "closed-loop", &closed_rec)?;
+    progress.doing("servo off: the mirrors ramp to their safe voltages");
+    servo.disengage();
+    let settle = accept::open_loop_settle(&servo, cal.centred_v);
+    let rate_hz = servo.config().sample_rate_hz;
+    {
+        let mut w = lockstep::wire(rig, &mut servo, next_sync);
+        w.run(
+            (settle.as_secs_f64() * rate_hz).round() as u64,
+            |_| bpc_daq::servo::Excitation::default(),
+            |_, _| {},
+        )
+        .await?;
+        next_sync = w.next_sync;
+    }
+    progress.doing(&format!(
+        "open loop: recording {} s (detection-band jitter, sensing noise)",
+        a.open_loop_s
+    ));
+    let open_rec = accept::record(
+        rig,
+        &mut servo,
+        &mut next_sync,
+        a.open_loop_s,
+        scale,
+        &dir.join("raw/open-loop"),
+        context(),
+        false,
+    )
+    .await?;
+    let open_files = record_files(dir, "open-loop", &open_rec)?;
+    progress.doing("judging: spectra, RMS, 95 % percentiles");
+    let reports = accept::judge(rate_hz, &closed_rec, &open_rec, &plan, &inputs.curves)?;
+    for r in &reports {
+        verdicts.extend(r.verdicts.iter().cloned());
+    }
+    dir.write_json(
+        "acceptance.json",
+        &AcceptanceResults {
+            plan,
+            rate_hz,
+            closed_loop: closed_files,
+            open_loop: open_files,
+            reports: reports.to_vec(),
+        },
+    )?;
+    lap(info, "accept", dir)?;
+    write_results(dir, &suite, &verdicts, &info.steps)?;
+    Ok(RunSummary::new(verdicts, None, start))
+}
+
+fn record_files(
+    dir: &RunDir,
+    name: &str,
+    rec: &accept::Record,
+) -> Result<accept::RecordFiles, RunDirError> {
+    let truth_file = match &rec.truth {
+        Some(t) => {
+            let f = format!("raw/{name}-truth.f64le");
+            dir.write(&f, &accept::truth_bytes(t))?;
+            Some(f)
+        }
+        None => None,
+    };
+    Ok(accept::RecordFiles {
+        first_index: rec.first_index,
+        samples: rec.dofs[0].len() as u64,
+        raw_dir: format!("raw/{name}"),
+        truth_file,
+    })
+}
+
+/// Judge a recorded run again without devices (`bpc accept --from RUN`): the
+/// records are rebuilt from the raw MCAP files (and truth files) of `dir`
+/// with its calibration, then judged with `plan` against `curves`.
+pub fn rejudge(
+    dir: &RunDir,
+    plan: &AcceptancePlan,
+    curves: &[RequirementCurve],
+) -> Result<AcceptanceResults, StepError> {
+    let bench_text =
+        std::fs::read_to_string(dir.join("bench.toml")).map_err(|source| RunDirError {
+            path: dir.join("bench.toml"),
+            source,
+        })?;
+    let bench =
+        bpc_sim::bench::Bench::parse(&bench_text, &dir.join("bench.toml").display().to_string())
+            .map_err(|e| CalibrationError::measurement("accept --from", e.to_string()))?;
+    let cal: Calibration = dir.read_json("calibration.json")?;
+    if cal.version != CALIBRATION_VERSION {
+        return Err(CalibrationError::measurement(
+            "accept --from",
+            format!(
+                "calibration.json has layout version {}, this bpc reads {CALIBRATION_VERSION}",
+                cal.version
+            ),
+        )
+        .into());
+    }
+    let recorded: AcceptanceResults = dir.read_json("acceptance.json")?;
+    let plant = bench.plant.as_ref().ok_or_else(|| {
+        CalibrationError::measurement("accept --from", "the run's bench has no [plant] section")
+    })?;
+    let scale = accept::PsdScale {
+        m_per_unit: cal.psd_m_per_unit.0,
+        focal_length_m: plant.psd.lens_focal_length_m,
+    };
+    let rebuild = |files: &accept::RecordFiles| -> Result<accept::Record, StepError> {
+        let mut servo = lockstep::build_servo(
+            &bench,
+            &cal.loop_calibration(),
+            &CorrectorSet::default_set(),
+        )?;
+        Ok(accept::from_raw(dir.path(), files, &mut servo, scale)?)
+    };
+    let closed = rebuild(&recorded.closed_loop)?;
+    let open = rebuild(&recorded.open_loop)?;
+    let reports = accept::judge(recorded.rate_hz, &closed, &open, plan, curves)?;
+    Ok(AcceptanceResults {
+        plan: plan.clone(),
+        rate_hz: recorded.rate_hz,
+        closed_loop: recorded.closed_loop,
+        open_loop: recorded.open_loop,
+        reports: reports.to_vec(),
+    })
+}
+
+/// Write the verdicts of a run (or of a re-judged one) as `verdicts.json`
+/// and `junit.xml` into `dir`.
+pub fn write_verdicts(dir: &RunDir, suite: &str, verdicts: &[Verdict]) -> Result<(), RunDirError> {
+    write_results(dir, suite, verdicts, &[])
 }

@@ -12,6 +12,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 
+use crate::measure::loop_tf::LoopTfLimits;
 use crate::verdict::Limit;
 
 /// A procedure that cannot be used: where, and what is wrong.
@@ -153,28 +154,76 @@ pub struct SensingStep {
     pub gain_ratio: Check,
 }
 
-/// The loop measurement.
+/// The loop measurement: the loops closed one DOF at a time after a
+/// loop-broken stability check, then each measured closed by swept sine, the
+/// tilts also by noise injection.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LoopStep {
-    /// Seconds locked before measuring.
+    /// Seconds locked (all four DOFs closed) before the closed-loop measurements.
     pub settle_s: f64,
-    /// Frequencies of the swept sine per DOF family: shift DOFs, Hz.
-    pub shift_frequencies_hz: Vec<f64>,
-    /// Tilt DOFs, Hz.
-    pub tilt_frequencies_hz: Vec<f64>,
-    /// Injection amplitude relative to the DOF's requirement (shift: of 4.2 µm).
-    pub amplitude_fraction: f64,
-    /// Cycles discarded at each frequency.
+    /// Before a DOF is closed: swept sine at its control point with its loop
+    /// open (the others closed), around the phase crossover where too much
+    /// gain shows; the DOF is closed only when that measurement is stable.
+    pub check: CheckSweeps,
+    /// Closed-loop swept sine of the shift DOFs (`x`, `y`).
+    pub shift: Sweep,
+    /// Closed-loop swept sine of the tilt DOFs (`theta_y`, `theta_x`).
+    pub tilt: Sweep,
+    /// Noise injection at the tilt DOFs' error points (omit to skip).
+    #[serde(default)]
+    pub noise: Option<NoiseStep>,
+    /// Limits of the loop verdicts (UGF, margins, model agreement).
+    pub limits: LoopTfLimits,
+}
+
+/// The loop-broken stability checks, per DOF family.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckSweeps {
+    /// Shift DOFs.
+    pub shift: Sweep,
+    /// Tilt DOFs.
+    pub tilt: Sweep,
+}
+
+/// One swept sine: frequencies, the amplitude at each (DOF units: m for
+/// shifts, rad for tilts, peak), settling and integration.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sweep {
+    /// Frequencies, Hz, increasing.
+    pub frequencies_hz: Vec<f64>,
+    /// Peak amplitude at each frequency, in the same order.
+    pub amplitudes: Vec<f64>,
+    /// Whole cycles run before demodulating.
     pub settle_cycles: f64,
-    /// Cycles integrated at each frequency.
+    /// Whole cycles demodulated.
     pub integrate_cycles: f64,
-    /// Unity-gain frequency over the design value.
-    pub ugf_ratio: Check,
-    /// Phase margin, degrees.
-    pub phase_margin_deg: Check,
-    /// Gain margin, dB.
-    pub gain_margin_db: Check,
+    /// At least this many samples of settling.
+    #[serde(default)]
+    pub min_settle_samples: u64,
+    /// At least this many samples demodulated.
+    #[serde(default)]
+    pub min_integrate_samples: u64,
+}
+
+/// Noise injection at the tilt DOFs' error points.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseStep {
+    /// In-band ASD of the excitation, rad/√Hz.
+    pub asd_rad_per_rthz: f64,
+    /// Band of the excitation, Hz.
+    pub band_hz: (f64, f64),
+    /// Band judged (where the coherence is high), Hz.
+    pub judged_hz: (f64, f64),
+    /// Seconds injected before the spectra start.
+    pub settle_s: f64,
+    /// Seconds measured.
+    pub duration_s: f64,
+    /// Welch segment, s.
+    pub segment_s: f64,
 }
 
 /// Acceptance.
@@ -267,12 +316,47 @@ impl Procedure {
             return bad("line_hz", "must be a positive frequency");
         }
         let l = &p.loop_;
-        for (key, f) in [
-            ("shift_frequencies_hz", &l.shift_frequencies_hz),
-            ("tilt_frequencies_hz", &l.tilt_frequencies_hz),
+        for (key, sweep) in [
+            ("check.shift", &l.check.shift),
+            ("check.tilt", &l.check.tilt),
+            ("shift", &l.shift),
+            ("tilt", &l.tilt),
         ] {
-            if f.is_empty() || f.iter().any(|x| x.is_nan() || *x <= 0.0) {
-                return bad(key, "give positive frequencies");
+            let f = &sweep.frequencies_hz;
+            if f.len() < 2
+                || f.iter().any(|x| x.is_nan() || *x <= 0.0)
+                || f.windows(2).any(|w| w[1] <= w[0])
+            {
+                return bad(
+                    &format!("[loop.{key}]"),
+                    "`frequencies_hz`: at least 2 positive frequencies, strictly increasing",
+                );
+            }
+            if sweep.amplitudes.len() != f.len()
+                || sweep.amplitudes.iter().any(|a| a.is_nan() || *a <= 0.0)
+            {
+                return bad(
+                    &format!("[loop.{key}]"),
+                    "`amplitudes`: one positive amplitude per frequency",
+                );
+            }
+            if !(sweep.integrate_cycles > 0.0 && sweep.settle_cycles >= 0.0) {
+                return bad(
+                    &format!("[loop.{key}]"),
+                    "`integrate_cycles` > 0 and `settle_cycles` ≥ 0",
+                );
+            }
+        }
+        if let Some(n) = &l.noise {
+            let ((a, b), (c, d)) = (n.band_hz, n.judged_hz);
+            if !(a > 0.0 && b > a && c >= a && d <= b && d > c) {
+                return bad(
+                    "[loop.noise]",
+                    "`band_hz` = [low, high] with 0 < low < high, and `judged_hz` inside it",
+                );
+            }
+            if !(n.duration_s > 0.0 && n.segment_s > 0.0 && n.segment_s <= n.duration_s) {
+                return bad("[loop.noise]", "0 < `segment_s` ≤ `duration_s`");
             }
         }
         if [p.accept.closed_loop_s, p.accept.open_loop_s]

@@ -31,6 +31,42 @@ pub fn imc_file_name(dof: Dof) -> String {
     format!("imc-{dof}.csv")
 }
 
+/// The shipped ITF-input stand-ins (`fixtures/requirements/itf-*.csv`), embedded, in DOF order.
+pub const STAND_IN_ITF: [(&str, &str); 4] = [
+    (
+        "itf-x.csv",
+        include_str!("../../fixtures/requirements/itf-x.csv"),
+    ),
+    (
+        "itf-y.csv",
+        include_str!("../../fixtures/requirements/itf-y.csv"),
+    ),
+    (
+        "itf-theta_y.csv",
+        include_str!("../../fixtures/requirements/itf-theta_y.csv"),
+    ),
+    (
+        "itf-theta_x.csv",
+        include_str!("../../fixtures/requirements/itf-theta_x.csv"),
+    ),
+];
+
+/// The embedded ITF-input stand-ins, parsed (DOF order).
+pub fn stand_in_itf() -> [RequirementCurve; 4] {
+    STAND_IN_ITF.map(|(name, text)| {
+        RequirementCurve::parse(text, name).expect("the shipped stand-ins parse (tested)")
+    })
+}
+
+/// Read the four ITF-input curves `itf-x.csv` … `itf-theta_x.csv` of `dir` (DOF order).
+pub fn load_itf_dir(dir: &Path) -> Result<[RequirementCurve; 4], CurveError> {
+    let mut out = Vec::with_capacity(4);
+    for dof in Dof::ALL {
+        out.push(RequirementCurve::load(&dir.join(itf_file_name(dof)))?);
+    }
+    Ok(out.try_into().expect("four curves"))
+}
+
 /// Why IMC-input curves could not be derived.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DeriveError {

@@ -22,7 +22,7 @@ use crate::verdict::{Limit, Outcome, Verdict, overall};
 pub const JSON_SCHEMA: &str = "bpc-results/1";
 
 /// How long a step took, for the reports.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct StepTime {
     /// The step (`accept`, `calibrate.psd`, …).
     pub step: String,

@@ -91,16 +91,24 @@ pub struct Verdict {
     pub limit: Limit,
     /// Fraction of the limit that counts as marginal (0.1: within 10 %).
     pub marginal: f64,
-    /// The measured value (for curves: the worst ratio), in `unit`.
+    /// The measured value (for curves: the worst ratio), in `unit`; NaN when
+    /// nothing could be measured (written as JSON `null`).
+    #[serde(deserialize_with = "null_is_nan")]
     pub measured: f64,
     /// Its unit (SI; `1` for ratios).
     pub unit: String,
     /// The margin as a ratio (≤ 1 inside the limit; the largest is the worst).
+    #[serde(deserialize_with = "null_is_nan")]
     pub ratio: f64,
     /// The outcome.
     pub outcome: Outcome,
     /// Where the worst margin occurred.
     pub worst_at: Location,
+}
+
+/// JSON has no NaN: `serde_json` writes it as `null`, which reads back as NaN.
+fn null_is_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// Judge `measured` against `limit`. For `BelowCurve`, `measured` is the worst

@@ -1,5 +1,10 @@
 //! Subcommands of `bpc`, one module each.
 
+pub mod accept;
+pub mod calibration;
+pub mod commission;
+pub mod progress;
+pub mod report;
 pub mod requirements;
 pub mod sim;
 pub mod theory;
@@ -10,6 +15,8 @@ use std::process::ExitCode;
 pub const EXIT_ERROR: u8 = 1;
 /// Exit code: the command line was not understood.
 pub const EXIT_USAGE: u8 = 2;
+/// Exit code: the run completed and a verdict failed.
+pub const EXIT_ACCEPTANCE_FAILED: u8 = 3;
 
 /// The subcommands.
 #[derive(Debug, clap::Subcommand)]
@@ -17,6 +24,10 @@ pub enum Command {
     Theory(theory::Args),
     Sim(sim::Args),
     Requirements(requirements::Args),
+    Commission(commission::Args),
+    Accept(accept::Args),
+    Report(report::Args),
+    Calibration(calibration::Args),
 }
 
 impl Command {
@@ -26,6 +37,10 @@ impl Command {
             Command::Theory(args) => theory::run(args),
             Command::Sim(args) => sim::run_command(args),
             Command::Requirements(args) => requirements::run(args),
+            Command::Commission(args) => commission::run(args),
+            Command::Accept(args) => accept::run(args),
+            Command::Report(args) => report::run(args),
+            Command::Calibration(args) => calibration::run(args),
         }
     }
 }

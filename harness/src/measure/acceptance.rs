@@ -178,7 +178,7 @@ impl Default for SensingPlan {
 }
 
 /// One spectrum for plotting, with what it is judged against.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Trace {
     /// What it is: `in_loop`, `truth`, `witness` (a), `percentile` (b),
     /// `residual` (c).
@@ -201,7 +201,7 @@ pub struct Trace {
 }
 
 /// The result of one measurement: its spectra and its verdicts.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
     /// Spectra for plotting.
     pub traces: Vec<Trace>,

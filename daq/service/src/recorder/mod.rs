@@ -23,7 +23,9 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use crate::status::RecorderStatus;
 use crate::stream::{DecimatedRow, Event, RawBlock};
 
-pub use scan::{GapMark, Inspection, Recovery, ScanEnd, SourceInspection, inspect, recover};
+pub use scan::{
+    GapMark, Inspection, Recovery, ScanEnd, SourceInspection, inspect, read_raw, recover,
+};
 pub use writer::{DiskSink, Engine, FileSink, Item, McapFile, WriteSeek};
 
 /// How the recorder writes files.

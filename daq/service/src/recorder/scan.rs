@@ -416,6 +416,68 @@ pub struct Inspection {
     pub stopped_because: Option<String>,
 }
 
+/// The raw blocks of a recording, in file order, as the recorder was given
+/// them (for re-analysis: `bpc accept --from`). A file cut short yields the
+/// blocks of its complete chunks; a raw message that does not decode, or names
+/// no known source, is an error.
+pub fn read_raw(path: &Path) -> Result<Vec<crate::stream::RawBlock>, RecorderError> {
+    use crate::stream::{RawBlock, Source};
+    let buf = read_input(path)?;
+    let mut out = Vec::new();
+    scan(&buf, path, |found| {
+        let Found::Message(m) = found else {
+            return Ok(());
+        };
+        if !m
+            .channel
+            .schema
+            .as_ref()
+            .is_some_and(|s| s.name == schema::RAW_SCHEMA_NAME)
+        {
+            return Ok(());
+        }
+        let bad = |why: String| RecorderError::BadMessage {
+            path: path.to_path_buf(),
+            why,
+        };
+        let topic = m.channel.topic.clone();
+        let p = RawBlockProto::decode(m.data.as_ref())
+            .map_err(|e| bad(format!("a {topic} message is not a bpc.RawBlock: {e}")))?;
+        let source = Source::ALL
+            .into_iter()
+            .find(|s| s.name() == p.source)
+            .ok_or_else(|| bad(format!("a {topic} block names source `{}`", p.source)))?;
+        if p.channels != schema::CHANNELS_PER_SAMPLE
+            || p.samples.len() % schema::CHANNELS_PER_SAMPLE as usize != 0
+        {
+            return Err(bad(format!(
+                "a {topic} block (sequence {}) has {} channels and {} values: want 4 channels",
+                p.sequence,
+                p.channels,
+                p.samples.len()
+            )));
+        }
+        out.push(RawBlock {
+            source,
+            sequence: p.sequence,
+            first_index: p.first_index,
+            first_time_ns: p.first_time_ns,
+            period_ns: p.period_ns,
+            index_stride: p.index_stride,
+            gap_before: p.gap_before,
+            flags: u16::try_from(p.flags).unwrap_or(u16::MAX),
+            volts_per_count: p.volts_per_count,
+            samples: p
+                .samples
+                .chunks_exact(4)
+                .map(|c| [c[0], c[1], c[2], c[3]])
+                .collect(),
+        });
+        Ok(())
+    })?;
+    Ok(out)
+}
+
 /// Summarises a recording (complete or cut short) by reading every message.
 /// A file that is not MCAP at all, or whose raw messages do not decode, is an error.
 pub fn inspect(path: &Path) -> Result<Inspection, RecorderError> {

@@ -1,0 +1,222 @@
+//! `bpc commission`: the crew's whole run against the embedded virtual bench
+//! (the default) or a bench served over SocketCAN.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context as _;
+use bpc_daq::servo::CorrectorSet;
+use bpc_harness::commission::{self, RunInputs, document};
+use bpc_harness::procedure::{DEFAULT_TOML, Procedure};
+use bpc_harness::report::write_report;
+use bpc_harness::requirements::{derive_imc, load_itf_dir, stand_in_itf};
+use bpc_harness::rig::Rig;
+use bpc_harness::run_dir::RunDir;
+use bpc_harness::verdict::{Outcome, Verdict};
+use bpc_sim::bench::{Bench, VIRGO_LAB_TOML};
+
+use super::progress::Bar;
+use super::{EXIT_ACCEPTANCE_FAILED, EXIT_ERROR};
+
+/// Commission the bench: calibrate the PSD, the piezos and the sensors, close the loops one
+/// at a time and measure them, record closed and open loop, and judge everything against the
+/// limits of the procedure and the requirement curves; write the run directory and its report.
+///
+/// Without options it runs the paper's flow (fixtures/procedures/default.toml) against the
+/// embedded virtual bench of the paper (fixtures/benches/virgo-lab.toml), in lockstep, in
+/// process. It stops at the first failed prerequisite (a calibration or a loop). Exit code 0
+/// when every verdict passes (marginal ones included), 3 when one fails, 1 on an error.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Directory under which the run directory `<timestamp>/` is created.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// Write the run into exactly this directory instead of OUT/<timestamp>.
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Procedure file (TOML). Default: the embedded fixtures/procedures/default.toml.
+    #[arg(long)]
+    procedure: Option<PathBuf>,
+    /// Bench definition (TOML) of the embedded virtual bench. Default: the paper's bench.
+    #[arg(long)]
+    bench: Option<PathBuf>,
+    /// Seed of the embedded virtual bench (default: the procedure's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Corrector designs of the servo (TOML). Default: fixtures/servo/default-correctors.toml.
+    #[arg(long)]
+    correctors: Option<PathBuf>,
+    /// Directory with the ITF-input requirement curves itf-x.csv, itf-y.csv, itf-theta_y.csv,
+    /// itf-theta_x.csv (the IMC-input curves are derived from them with the bench's shaping
+    /// optics and IMC filtering). Default: the shipped stand-ins (fixtures/requirements/).
+    #[arg(long)]
+    requirements: Option<PathBuf>,
+    /// Print nothing while running (the summary still goes to stdout).
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+fn read(path: &Path, what: &str) -> anyhow::Result<String> {
+    std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the {what} file {}", path.display()))
+}
+
+/// Run `bpc commission`.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let wall = std::time::Instant::now();
+    let (procedure_text, procedure) = match &args.procedure {
+        Some(p) => {
+            let text = read(p, "procedure")?;
+            let proc = Procedure::parse(&text, &p.display().to_string())?;
+            (text, proc)
+        }
+        None => (DEFAULT_TOML.to_string(), Procedure::default_procedure()),
+    };
+    let (bench_text, bench) = match &args.bench {
+        Some(p) => {
+            let text = read(p, "bench")?;
+            let bench = Bench::parse(&text, &p.display().to_string())?;
+            (text, bench)
+        }
+        None => (VIRGO_LAB_TOML.to_string(), Bench::virgo_lab()),
+    };
+    let correctors = match &args.correctors {
+        Some(p) => CorrectorSet::load(p)?,
+        None => CorrectorSet::default_set(),
+    };
+    let (itf, curves_source) = match &args.requirements {
+        Some(dir) => (
+            load_itf_dir(dir)?,
+            format!("ITF-input curves of {}", dir.display()),
+        ),
+        None => (
+            stand_in_itf(),
+            "the shipped ITF-input stand-ins (fixtures/requirements/), not the official curves"
+                .to_string(),
+        ),
+    };
+    let curves = derive_imc([&itf[0], &itf[1], &itf[2], &itf[3]], &bench)?;
+    let seed = args.seed.unwrap_or(procedure.seed);
+    let dir = match &args.run_dir {
+        Some(d) => d.clone(),
+        None => args.out.join(timestamp()),
+    };
+    let run_dir = RunDir::create(&dir)?;
+    let inputs = RunInputs {
+        procedure,
+        procedure_text,
+        bench_text,
+        seed,
+        correctors,
+        curves: curves.to_vec(),
+        curves_source,
+    };
+    let mut bar = Bar::new(3, args.quiet);
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_time()
+        .start_paused(true)
+        .build()
+        .context("cannot start the async runtime")?;
+    let result = rt.block_on(async {
+        let mut rig = Rig::start_virtual(bench, seed, "bpc-commission").await?;
+        let summary = commission::run(&mut rig, &inputs, &run_dir, &mut bar).await;
+        if let Some(vb) = rig.virtual_bench.take() {
+            vb.stop().await;
+        }
+        anyhow::Ok(summary?)
+    });
+    bar.finish();
+    let summary = match result {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            eprintln!("what was measured so far is in {}", dir.display());
+            return Ok(ExitCode::from(EXIT_ERROR));
+        }
+    };
+    let doc = document::build(&run_dir)?;
+    let files = write_report(&doc, run_dir.path())?;
+    print_summary(&summary.verdicts, summary.stopped_early.as_deref());
+    println!();
+    println!("run directory: {}", dir.display());
+    println!("report:        {}", files.html.display());
+    println!("summary:       {}", files.markdown.display());
+    println!(
+        "outcome: {} ({} verdicts) in {:.1} s of wall time",
+        summary.outcome.name().to_uppercase(),
+        summary.verdicts.len(),
+        wall.elapsed().as_secs_f64()
+    );
+    Ok(match summary.outcome {
+        Outcome::Fail => ExitCode::from(EXIT_ACCEPTANCE_FAILED),
+        _ => ExitCode::SUCCESS,
+    })
+}
+
+/// One line per step with its counts; every failed and marginal verdict with
+/// where it was worst.
+pub fn print_summary(verdicts: &[Verdict], stopped_early: Option<&str>) {
+    let mut steps: Vec<&str> = Vec::new();
+    for v in verdicts {
+        if !steps.contains(&v.step.as_str()) {
+            steps.push(&v.step);
+        }
+    }
+    println!(
+        "{:<22} {:>5} {:>9} {:>5}",
+        "step", "pass", "marginal", "fail"
+    );
+    for s in &steps {
+        let n = |o| {
+            verdicts
+                .iter()
+                .filter(|v| v.step == *s && v.outcome == o)
+                .count()
+        };
+        println!(
+            "{:<22} {:>5} {:>9} {:>5}",
+            s,
+            n(Outcome::Pass),
+            n(Outcome::Marginal),
+            n(Outcome::Fail)
+        );
+    }
+    for v in verdicts.iter().filter(|v| v.outcome != Outcome::Pass) {
+        println!(
+            "{:<8} {}: {} {} (limit {}) at {}",
+            v.outcome.name().to_uppercase(),
+            v.id,
+            bpc_harness::report::format_measured(v),
+            "",
+            bpc_harness::report::format_limit(&v.limit, &v.unit),
+            bpc_harness::report::format_location(&v.worst_at),
+        );
+    }
+    if let Some(why) = stopped_early {
+        println!("stopped before acceptance: {why}");
+    }
+}
+
+/// `YYYYMMDDTHHMMSSZ` of now (UTC).
+fn timestamp() -> String {
+    let s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let (days, rem) = (s / 86_400, s % 86_400);
+    // Civil from days (Howard Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
