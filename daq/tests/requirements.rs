@@ -361,12 +361,36 @@ fn fixture(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// The Advanced Virgo design strain sensitivity (ASD, 1/√Hz) as the README states it: the
+/// analytic fit LALSimulation's `XLALSimNoisePSDAdvVirgo` uses (Eq. 6 of Manzotti & Dietz 2012),
+/// a sum of four Gaussians in `x = ln(f / 300 Hz)`.
+fn h_adv(f: f64) -> f64 {
+    let x = (f / 300.0).ln();
+    let term = |weight: f64, c0: f64, c1: f64, c2: f64| weight * (c0 + c1 * x + c2 * x * x).exp();
+    1.259e-24
+        * (term(0.07, -0.142, -1.437, 0.407)
+            + term(3.1, -0.466, -1.043, -0.548)
+            + term(0.4, -0.304, 2.896, -0.293)
+            + term(0.09, 1.466, 3.722, -0.984))
+}
+
 /// The stand-in shape stated in `fixtures/requirements/README.md`, written out here
 /// independently of the generator: `r(f) = r_200 g(f)/g(200 Hz)`,
-/// `g(f) = √(1 + (f/500 Hz)²) / (1 + (f_rp/f)²)`, `f_rp² = 2900 Hz²`.
+/// `g(f) = h_AdV(f) / (1 + (f_rp/f)²)`, `f_rp² = 2900 Hz²`.
 fn stand_in(level_at_200_hz: f64, f: f64) -> f64 {
-    let g = |f: f64| (1.0 + (f / 500.0).powi(2)).sqrt() / (1.0 + 2900.0 / (f * f));
+    let g = |f: f64| h_adv(f) / (1.0 + 2900.0 / (f * f));
     level_at_200_hz * g(f) / g(200.0)
+}
+
+#[test]
+fn the_advanced_virgo_fit_by_hand() {
+    // At 300 Hz (x = 0) only the constant terms are left:
+    // 0.07 e^−0.142 + 3.1 e^−0.466 + 0.4 e^−0.304 + 0.09 e^1.466
+    // = 0.060733 + 1.945273 + 0.295144 + 0.389869 = 2.691019, times 1.259e-24.
+    assert!((h_adv(300.0) / (2.691019 * 1.259e-24) - 1.0).abs() < 2e-6);
+    // The wall below ~50 Hz: the sensitivity at 10 Hz is ~300 times worse than at 200 Hz.
+    let wall = h_adv(10.0) / h_adv(200.0);
+    assert!((250.0..350.0).contains(&wall), "{wall}");
 }
 
 #[test]
@@ -383,6 +407,7 @@ fn shipped_itf_stand_ins_follow_the_stated_shape_and_the_papers_numbers() {
         assert_eq!(c.quantity(), Quantity::Asd);
         assert!(c.source().contains("STAND-IN"), "{}", c.source());
         assert!(c.source().contains("NOT the official"), "{}", c.source());
+        assert!(c.source().contains("h_AdV"), "{}", c.source());
         assert_eq!(c.frequency_range(), (10.0, 10_000.0));
         assert_eq!(c.points().len(), 46);
         for &(f, v) in c.points() {
@@ -392,12 +417,13 @@ fn shipped_itf_stand_ins_follow_the_stated_shape_and_the_papers_numbers() {
                 "{dof} at {f} Hz"
             );
         }
-        // Paper §II.A: tens of pm/√Hz (shift), a few frad/√Hz (tilt) near 200 Hz.
+        // Paper §II.A: tens of pm/√Hz (shift), a few frad/√Hz (tilt) near 200 Hz. 200 Hz is not
+        // a node: the log-log interpolation between 184.785 and 215.443 Hz is 6e-4 low there.
         let at_200 = c.value_at(200.0).unwrap();
         assert!((at_200 / level - 1.0).abs() < 1e-3, "{dof}: {at_200:e}");
         // Stricter at low frequency: the radiation-pressure factor is 30 at 10 Hz.
-        // Without it: r_200 √(1 + (10/500)²) / g(200 Hz), g(200 Hz) = √1.16 / (1 + 2900/200²).
-        let no_rp_at_10 = level * 1.0004_f64.sqrt() * (1.0 + 2900.0 / 40_000.0) / 1.16_f64.sqrt();
+        // Without it: r_200 h(10 Hz)/h(200 Hz) · (1 + 2900/200²) (the 200 Hz factor of g undone).
+        let no_rp_at_10 = level * h_adv(10.0) / h_adv(200.0) * (1.0 + 2900.0 / 40_000.0);
         assert!((no_rp_at_10 / c.value_at(10.0).unwrap() / 30.0 - 1.0).abs() < 1e-6);
     }
 }

@@ -117,10 +117,10 @@ fn a_bad_curve_file_is_an_error_with_file_line_and_column() {
         .unwrap();
     }
     let bad = dir.join("itf-theta_x.csv");
-    let text =
-        std::fs::read_to_string(&bad)
-            .unwrap()
-            .replacen("10,9.959904e-17", "10,-9.959904e-17", 1);
+    // The first row (10 Hz, line 8) made negative, whatever its value.
+    let text = std::fs::read_to_string(&bad)
+        .unwrap()
+        .replacen("\n10,", "\n10,-", 1);
     std::fs::write(&bad, text).unwrap();
     let out_dir = dir.join("out");
     let out = bpc(&[

@@ -1,10 +1,12 @@
 //! IMC-input curves from ITF-input ones: the shipped `imc-*.csv` are exactly what
 //! `derive_imc` makes of the shipped `itf-*.csv` with the paper's bench, one point of each
-//! plane checked by hand arithmetic, the union grid against a closed form, and the refusals.
+//! plane checked by hand arithmetic, the tilt curves against the paper's sensing noise, the union
+//! grid against a closed form, and the refusals.
 
 use std::path::PathBuf;
 
 use bpc_daq::requirements::{Dof, Plane, Quantity, RequirementCurve};
+use bpc_harness::measure::acceptance::SensingPlan;
 use bpc_harness::requirements::{DeriveError, derive_imc, imc_file_name, itf_file_name};
 use bpc_sim::bench::Bench;
 use bpc_sim::optics::abcd::RayMatrix;
@@ -60,16 +62,16 @@ fn one_point_per_plane_by_hand() {
     let (gamma_h, gamma_v): (f64, f64) = (670.0, 340.0);
 
     // Horizontal, at 10 Hz: x and θy from the shipped ITF files.
-    assert_row("itf-x.csv", "10,9.959904e-13");
-    assert_row("itf-theta_y.csv", "10,9.959904e-17");
-    let (x, ty): (f64, f64) = (9.959904e-13, 9.959904e-17);
+    assert_row("itf-x.csv", "10,3.203331e-10");
+    assert_row("itf-theta_y.csv", "10,3.203331e-14");
+    let (x, ty): (f64, f64) = (3.203331e-10, 3.203331e-14);
     let x_imc = gamma_h * ((a * x).powi(2) + (b * ty).powi(2)).sqrt();
     let ty_imc = gamma_h * ((c * x).powi(2) + (d * ty).powi(2)).sqrt();
 
     // Vertical, at 215.443 Hz: y and θx, with γ_v.
-    assert_row("itf-y.csv", "215.443,3.061610e-11");
-    assert_row("itf-theta_x.csv", "215.443,3.061610e-15");
-    let (y, tx): (f64, f64) = (3.061610e-11, 3.061610e-15);
+    assert_row("itf-y.csv", "215.443,2.938429e-11");
+    assert_row("itf-theta_x.csv", "215.443,2.938429e-15");
+    let (y, tx): (f64, f64) = (2.938429e-11, 2.938429e-15);
     let y_imc = gamma_v * ((a * y).powi(2) + (b * tx).powi(2)).sqrt();
     let tx_imc = gamma_v * ((c * y).powi(2) + (d * tx).powi(2)).sqrt();
 
@@ -86,8 +88,31 @@ fn one_point_per_plane_by_hand() {
             "{dof} at {f} Hz: {got:e}, by hand {want:e}"
         );
     }
-    // Orders of magnitude for the record: 670 · 2.2051 · 0.996 pm ≈ 1.47 nm/√Hz at 10 Hz.
-    assert!((x_imc / 1.4715e-9 - 1.0).abs() < 1e-3, "{x_imc:e}");
+    // Orders of magnitude for the record: 670 · 2.2051 · 320.3 pm ≈ 473 nm/√Hz at 10 Hz (the
+    // B′ θy term adds 2e-5 of it).
+    assert!((x_imc / 4.733e-7 - 1.0).abs() < 1e-3, "{x_imc:e}");
+}
+
+/// A check of the stand-ins, not a property of the derivation: the paper calls its 1 nrad/√Hz
+/// tilt sensing noise compliant for all four DOFs, so the IMC-input tilt curves must stay above
+/// it over the whole band (the lowest node: θx, 1.54 nrad/√Hz at 54 Hz).
+#[test]
+fn shipped_imc_tilt_curves_lie_above_the_papers_sensing_noise() {
+    let sensing = SensingPlan::default().limit_rad_per_rthz;
+    assert_eq!(sensing, 1e-9);
+    let mut lowest = (f64::INFINITY, 0.0, Dof::X);
+    for dof in [Dof::ThetaY, Dof::ThetaX] {
+        let c = RequirementCurve::load(&fixture(&imc_file_name(dof))).unwrap();
+        for &(f, v) in c.points() {
+            assert!(v > sensing, "{dof} at {f} Hz: {v:e} rad/√Hz");
+            if v < lowest.0 {
+                lowest = (v, f, dof);
+            }
+        }
+    }
+    let (v, f, dof) = lowest;
+    assert_eq!((dof, f), (Dof::ThetaX, 54.117));
+    assert!((v / 1.54e-9 - 1.0).abs() < 0.01, "{v:e}");
 }
 
 #[test]
