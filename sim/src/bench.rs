@@ -605,6 +605,9 @@ fn check_jitter(spec: &DofJitterSpec, dof: &'static str, rate_hz: f64, c: &mut C
     ] {
         c.positive(&k(key), v, "a frequency");
     }
+    if let Some(f) = spec.drift_rolloff_hz {
+        c.positive(&k("drift_rolloff_hz"), f, "a frequency");
+    }
     for (i, r) in spec.resonances.iter().enumerate() {
         let at = |key| {
             let mut p = k("resonances");

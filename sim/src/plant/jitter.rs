@@ -4,13 +4,19 @@
 //! Each component is white noise shaped by an exactly discretised filter whose
 //! analog amplitude spectral density (ASD) is:
 //! - **thermal drift**: `drift_asd · f_ref / √(f² + f_c²)` (a random walk with a
-//!   very low corner `f_c`: 1/f above it);
+//!   very low corner `f_c`: 1/f above it), and, when `drift_rolloff_hz` = `f_roll`
+//!   is set, times `1 / √(1 + (f/f_roll)²)`: temperature changes reach the beam
+//!   through the mounts' thermal time constant `1/(2π f_roll)`, so the drift falls
+//!   as 1/f² above `f_roll` instead of burying the detection band under its 1/f
+//!   tail;
 //! - **air flux**: `air_asd / (1 + (f/f_air)²)` (flat below the corner, 1/f²
 //!   above: turbulence below ~10 Hz);
 //! - **acoustic mount resonances**: peaks `peak_asd · |H_bp(f)|` of band-passes at
 //!   `f0` with quality `Q` (unit gain at `f0`), in the detection band;
 //! - **floor**: white `floor_asd`.
 //!
+//! Each is one exactly discretised first-order lag (drift), or two in cascade
+//! (air flux; the drift with a roll-off), or a band-pass (resonances).
 //! Components are independent, so the total power spectral density is the sum of
 //! their squares ([`DofJitterSpec::asd`]). White noise of one-sided ASD `a`
 //! sampled at `fs` has standard deviation `a √(fs/2)`.
@@ -48,12 +54,16 @@ pub struct Resonance {
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct DofJitterSpec {
-    /// Drift ASD at `drift_ref_hz`.
+    /// Drift ASD at `drift_ref_hz`, of the 1/f law before any roll-off.
     pub drift_asd: f64,
     /// Reference frequency of the drift level, Hz.
     pub drift_ref_hz: f64,
     /// Corner below which the drift flattens, Hz.
     pub drift_corner_hz: f64,
+    /// Thermal roll-off of the drift, Hz: above it the drift ASD falls by one more
+    /// `1/√(1 + (f/f_roll)²)`. Absent (the default): no roll-off, 1/f up to Nyquist.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift_rolloff_hz: Option<f64>,
     /// Air-flux ASD below its corner.
     pub air_asd: f64,
     /// Air-flux corner, Hz.
@@ -68,7 +78,10 @@ impl DofJitterSpec {
     /// The model's one-sided ASD at `f_hz` (analog, i.e. for `f` well below
     /// Nyquist).
     pub fn asd(&self, f_hz: f64) -> f64 {
-        let drift = self.drift_asd * self.drift_ref_hz / f_hz.hypot(self.drift_corner_hz);
+        let mut drift = self.drift_asd * self.drift_ref_hz / f_hz.hypot(self.drift_corner_hz);
+        if let Some(f_roll) = self.drift_rolloff_hz {
+            drift /= (f_hz / f_roll).hypot(1.0);
+        }
         let air = self.air_asd / (1.0 + (f_hz / self.air_corner_hz).powi(2));
         let mut psd = drift * drift + air * air + self.floor_asd * self.floor_asd;
         for r in &self.resonances {
@@ -96,6 +109,10 @@ impl DofJitterSpec {
 #[derive(Debug, Clone)]
 pub struct Jitter {
     drift: Lags,
+    /// The drift's thermal roll-off, a second lag after `drift`; a DOF without one
+    /// has a pass-through lane (`y ← 0·y + 1·u`). None when no DOF has one: the
+    /// step is then exactly what it was before roll-offs existed.
+    drift_rolloff: Option<Lags>,
     air: [Lags; 2],
     floor_sigma: [f64; 4],
     resonances: Vec<ResonancePacket>,
@@ -195,6 +212,18 @@ impl Jitter {
                 );
             }
         }
+        let drift_rolloff = dofs.iter().any(|s| s.drift_rolloff_hz.is_some()).then(|| {
+            let lag = |d: usize| {
+                dofs[d]
+                    .drift_rolloff_hz
+                    .map(|f| Discrete1::new(f, 1.0, dt_s).coefficients())
+            };
+            Lags {
+                a: std::array::from_fn(|d| lag(d).map_or(0.0, |(a, _)| a)),
+                b: std::array::from_fn(|d| lag(d).map_or(1.0, |(_, b)| b)),
+                y: [0.0; 4],
+            }
+        });
         Jitter {
             drift: Lags::new(
                 |d| {
@@ -203,6 +232,7 @@ impl Jitter {
                 },
                 dofs.map(|s| sigma(s.drift_asd)),
             ),
+            drift_rolloff,
             air: [
                 Lags::new(
                     |d| Discrete1::new(dofs[d].air_corner_hz, 1.0, dt_s),
@@ -224,33 +254,17 @@ impl Jitter {
     /// impulse response `h` of each filter (0 for a Gaussian; the drive itself has
     /// 1.2). Zero-level components count too: their shape is what matters.
     pub fn max_excess_kurtosis(&self) -> f64 {
-        /// `Σ h⁴ / (Σ h²)²` of an impulse response, summed until it has decayed
-        /// (256 samples in a row below 1e-9 of its peak: a zero crossing of a
-        /// ringing response is never that long; an unused lane stays at 0).
-        fn ratio(mut h: impl FnMut() -> f64) -> f64 {
-            let (mut s2, mut s4, mut peak, mut quiet) = (0.0f64, 0.0f64, 0.0f64, 0);
-            for _ in 0..50_000_000u64 {
-                let v = h();
-                peak = peak.max(v.abs());
-                s2 += v * v;
-                s4 += v.powi(4);
-                quiet = if v.abs() <= 1e-9 * peak { quiet + 1 } else { 0 };
-                if quiet == 256 {
-                    break;
-                }
-            }
-            if s2 == 0.0 { 0.0 } else { s4 / (s2 * s2) }
-        }
         let mut worst = 0.0f64;
         for d in 0..4 {
-            // Drift, a first-order lag y ← a y + b u: hₖ = b aᵏ, so the ratio is
-            // (1 − a²)²/(1 − a⁴) = (1 − a²)/(1 + a²) (its memory is too long to sum).
-            let a = self.drift.a[d];
-            worst = worst.max((1.0 - a * a) / (1.0 + a * a));
+            // Drift: one lag, or two with a roll-off. Its memory (~10⁸ samples) is
+            // too long to sum: the closed form. A pass-through lane (a = 0) makes
+            // the cascade the single lag.
+            let rolloff = self.drift_rolloff.map_or(0.0, |r| r.a[d]);
+            worst = worst.max(lag_cascade_ratio(self.drift.a[d], rolloff));
             // Air, two lags in cascade.
             let (a0, a1) = (self.air[0].a[d], self.air[1].a[d]);
             let (mut x0, mut x1, mut first) = (0.0, 0.0, true);
-            worst = worst.max(ratio(|| {
+            worst = worst.max(impulse_ratio(|| {
                 x0 = a0 * x0 + if first { 1.0 } else { 0.0 };
                 first = false;
                 x1 = a1 * x1 + x0;
@@ -263,7 +277,7 @@ impl Jitter {
                 (q.s1, q.s2) = ([0.0; 4], [0.0; 4]);
                 let mut z = [0.0; 4];
                 z[lane] = 1.0;
-                worst = worst.max(ratio(|| {
+                worst = worst.max(impulse_ratio(|| {
                     let y = q.step(&z)[lane];
                     z = [0.0; 4];
                     y
@@ -306,7 +320,10 @@ impl Jitter {
                 .try_into()
                 .expect("eight drift and air deviates")
         };
-        let drift = self.drift.step(four(0));
+        let mut drift = self.drift.step(four(0));
+        if let Some(rolloff) = &mut self.drift_rolloff {
+            drift = rolloff.step(&drift);
+        }
         let a0 = self.air[0].step(four(4));
         let air = self.air[1].step(&a0);
         let mut total: [f64; 4] =
@@ -325,6 +342,54 @@ impl Jitter {
 /// White-drive deviates of the drift and air of the four DOFs.
 const SHAPED_DEVIATES: usize = 8;
 
+/// `Σ h⁴ / (Σ h²)²` of an impulse response given sample by sample, summed until
+/// it has decayed (256 samples in a row below 1e-9 of its peak: a zero crossing
+/// of a ringing response is never that long; an unused lane stays at 0).
+fn impulse_ratio(mut h: impl FnMut() -> f64) -> f64 {
+    let (mut s2, mut s4, mut peak, mut quiet) = (0.0f64, 0.0f64, 0.0f64, 0);
+    for _ in 0..50_000_000u64 {
+        let v = h();
+        peak = peak.max(v.abs());
+        s2 += v * v;
+        s4 += v.powi(4);
+        quiet = if v.abs() <= 1e-9 * peak { quiet + 1 } else { 0 };
+        if quiet == 256 {
+            break;
+        }
+    }
+    if s2 == 0.0 { 0.0 } else { s4 / (s2 * s2) }
+}
+
+/// `Σ h⁴ / (Σ h²)²` of two lags `y ← p y + u`, `z ← q z + y` in cascade (`q = 0`:
+/// the first alone), in closed form, for memories too long to sum.
+///
+/// After the impulse the state `(y, z)` starts at `(1, 1)` and moves as
+/// `y' = p y`, `z' = q z + p y`; `h = z`. The sums `U_m = Σₙ yₙ^(k−m) zₙ^m` over
+/// all samples of the monomials of degree `k` obey
+/// `U_m − 1 = Σ_{j ≤ m} C(m, j) q^j p^(k−j) U_j` (the monomial one step on, summed,
+/// is the sum less its first term), so `U_0, U_1, …` follow one by one:
+/// `U_m = (1 + Σ_{j < m} C(m, j) q^j p^(k−j) U_j) / (1 − q^m p^(k−m))`, all terms
+/// positive (no cancellation however close `p` and `q` are to 1 or to each
+/// other). `Σ h²` is `U_2` of degree 2, `Σ h⁴` is `U_4` of degree 4. For `q = 0`:
+/// `(1 − p²)² / (1 − p⁴) = (1 − p²)/(1 + p²)`.
+fn lag_cascade_ratio(p: f64, q: f64) -> f64 {
+    fn sum_of_power(p: f64, q: f64, k: i32) -> f64 {
+        let mut u = [0.0f64; 5];
+        for m in 0..=k {
+            let mut binomial = 1.0;
+            let mut rhs = 1.0;
+            for j in 0..m {
+                rhs += binomial * q.powi(j) * p.powi(k - j) * u[j as usize];
+                binomial = binomial * f64::from(m - j) / f64::from(j + 1);
+            }
+            u[m as usize] = rhs / (1.0 - q.powi(m) * p.powi(k - m));
+        }
+        u[k as usize]
+    }
+    let s2 = sum_of_power(p, q, 2);
+    sum_of_power(p, q, 4) / (s2 * s2)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -334,6 +399,7 @@ mod tests {
             drift_asd: 0.0,
             drift_ref_hz: 0.01,
             drift_corner_hz: 1e-4,
+            drift_rolloff_hz: None,
             air_asd: 0.0,
             air_corner_hz: 1.0,
             resonances: vec![],
@@ -513,6 +579,204 @@ mod tests {
         let plant = bench.plant.expect("the virgo-lab bench has a plant");
         let k = Jitter::new(&plant.jitter, 1.0 / plant.rate_hz).max_excess_kurtosis();
         assert!(k < 1e-2, "{k}");
+    }
+
+    /// One-sided PSD of each DOF at the frequencies `bins · fs / len` by Welch's
+    /// method: Hann segments of `len` samples at 50 % overlap, each less its mean,
+    /// the DFT at those bins only, `2 |X|² / (fs Σ w²)`, averaged.
+    fn welch_at(xs: &[[f64; 4]], fs: f64, len: usize, bins: &[usize]) -> Vec<[f64; 4]> {
+        let tau = std::f64::consts::TAU;
+        let w: Vec<f64> = (0..len)
+            .map(|n| 0.5 - 0.5 * (tau * n as f64 / len as f64).cos())
+            .collect();
+        let w2: f64 = w.iter().map(|w| w * w).sum();
+        // The window times e^{−iωn} per bin, once.
+        let kernels: Vec<Vec<(f64, f64)>> = bins
+            .iter()
+            .map(|&k| {
+                (0..len)
+                    .map(|n| {
+                        let phase = tau * (k * n % len) as f64 / len as f64;
+                        (w[n] * phase.cos(), -w[n] * phase.sin())
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut psd = vec![[0.0; 4]; bins.len()];
+        let mut segments = 0;
+        for start in (0..=xs.len() - len).step_by(len / 2) {
+            let seg = &xs[start..start + len];
+            for d in 0..4 {
+                let mean = seg.iter().map(|x| x[d]).sum::<f64>() / len as f64;
+                for (p, kernel) in psd.iter_mut().zip(&kernels) {
+                    let (mut re, mut im) = (0.0, 0.0);
+                    for (x, (c, s)) in seg.iter().zip(kernel) {
+                        re += c * (x[d] - mean);
+                        im += s * (x[d] - mean);
+                    }
+                    p[d] += 2.0 * (re * re + im * im) / (fs * w2);
+                }
+            }
+            segments += 1;
+        }
+        for p in &mut psd {
+            for v in p.iter_mut() {
+                *v /= f64::from(segments);
+            }
+        }
+        psd
+    }
+
+    #[test]
+    fn drift_with_a_rolloff_has_the_closed_form_spectrum() {
+        // Written out here: a f_ref / √(f² + f_c²) / √(1 + (f/f_roll)²). Scaled to be
+        // quick: f_c = 0.05 Hz, f_roll = 1 Hz at 100 Hz sampling, judged 0.5 … 4 Hz
+        // (up to fs/25, where the two exactly discretised lags are within 1 % of the
+        // analog form). Without the roll-off the PSD would be 1.24 to 17 times higher.
+        let (a, f_ref, f_c, f_roll) = (2e-6, 0.1, 0.05, 1.0);
+        let closed =
+            |f: f64| a * f_ref / (f * f + f_c * f_c).sqrt() / (1.0 + (f / f_roll).powi(2)).sqrt();
+        let spec = only(|s| {
+            s.drift_asd = a;
+            s.drift_ref_hz = f_ref;
+            s.drift_corner_hz = f_c;
+            s.drift_rolloff_hz = Some(f_roll);
+        });
+        for f in [0.01, 0.5, 2.0, 40.0] {
+            assert!(
+                (spec.asd(f) / closed(f) - 1.0).abs() < 1e-12,
+                "model at {f} Hz"
+            );
+        }
+        // 41 s segments: bin 20 or more, where the Hann window's smoothing of this
+        // steep spectrum biases the estimate by ~1/k² (0.25 % at bin 20).
+        let (fs, len) = (100.0, 4096);
+        let xs = settled(&uniform(spec), 1.0 / fs, 1_200_000, 5);
+        let bins = [20, 41, 82, 164];
+        // 585 segments × 4 independent DOFs: σ of each mean ≈ √(1.056 / 2340) ≈ 2.1 %,
+        // of one DOF ≈ 4.2 %; the bounds are about 4 σ.
+        for (p, &k) in welch_at(&xs, fs, len, &bins).iter().zip(&bins) {
+            let f = k as f64 * fs / len as f64;
+            let want = closed(f).powi(2);
+            for (d, v) in p.iter().enumerate() {
+                assert!(
+                    (v / want - 1.0).abs() < 0.18,
+                    "DOF {d} at {f} Hz: {v:e} vs {want:e}"
+                );
+            }
+            let mean = p.iter().sum::<f64>() / 4.0;
+            assert!(
+                (mean / want - 1.0).abs() < 0.09,
+                "mean at {f} Hz: {mean:e} vs {want:e}"
+            );
+        }
+    }
+
+    /// A bench-like spec of every component; `k` scales most levels.
+    fn everything(k: f64) -> DofJitterSpec {
+        let res = |f_hz: f64, q: f64, peak_asd: f64| Resonance { f_hz, q, peak_asd };
+        DofJitterSpec {
+            drift_asd: 1e-4 * k,
+            drift_ref_hz: 0.01,
+            drift_corner_hz: 1e-4,
+            drift_rolloff_hz: None,
+            air_asd: 1e-5 * k,
+            air_corner_hz: 0.3,
+            resonances: vec![res(87.0, 15.0, 3e-9 * k), res(143.0, 25.0, 1.5e-9)],
+            floor_asd: 5e-11,
+        }
+    }
+
+    fn everything_four() -> JitterSpecs {
+        JitterSpecs {
+            x: everything(1.0),
+            y: everything(0.8),
+            theta_y: everything(0.02),
+            theta_x: everything(0.015),
+        }
+    }
+
+    #[test]
+    fn without_a_rolloff_the_output_is_bit_for_bit_what_it_was() {
+        // Recorded with the generator as it was before `drift_rolloff_hz` existed
+        // (parent of the commit that added it): an FNV-1a-style hash of the bits of
+        // 50 000 steps of the four DOFs, and the last step. (It goes through `exp` of
+        // the platform's libm in the discretisation.)
+        let mut g = Jitter::new(&everything_four(), 1e-4);
+        let mut noise = Noise::new(2024);
+        let mut h = 0xcbf2_9ce4_8422_2325u64;
+        let mut last = [0.0; 4];
+        for _ in 0..50_000 {
+            last = g.step(&mut noise);
+            for v in last {
+                h = (h ^ v.to_bits()).wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        }
+        assert_eq!(h, 0x5bbb_e0a8_2b7b_3db0);
+        assert_eq!(
+            last.map(f64::to_bits),
+            [
+                13757978208029065854,
+                13736989016583225992,
+                4488373625285756710,
+                13722969296185644624
+            ]
+        );
+    }
+
+    #[test]
+    fn a_rolloff_changes_its_own_dof_only() {
+        // Roll-offs on y and θx: x and θy pass through their lane exactly, and every
+        // DOF takes the same deviates as without roll-offs.
+        let plain = everything_four();
+        let mut rolled = plain.clone();
+        rolled.y.drift_rolloff_hz = Some(0.01);
+        rolled.theta_x.drift_rolloff_hz = Some(3.0);
+        let run = |specs: &JitterSpecs| {
+            let mut g = Jitter::new(specs, 1e-4);
+            let mut noise = Noise::new(77);
+            (0..20_000).map(|_| g.step(&mut noise)).collect::<Vec<_>>()
+        };
+        let (a, b) = (run(&plain), run(&rolled));
+        for (a, b) in a.iter().zip(&b) {
+            assert_eq!(a[0].to_bits(), b[0].to_bits());
+            assert_eq!(a[2].to_bits(), b[2].to_bits());
+        }
+        assert!(a.iter().zip(&b).all(|(a, b)| a[1] != b[1] && a[3] != b[3]));
+    }
+
+    #[test]
+    fn the_lag_cascade_ratio_is_the_summed_one() {
+        // Short memories, where summing the impulse response is exact enough.
+        for (p, q) in [
+            (0.9, 0.0),
+            (0.99, 0.5),
+            (0.95, 0.95),
+            (0.999, 0.99),
+            (0.3, 0.998),
+        ] {
+            let (mut y, mut z, mut first) = (0.0, 0.0, true);
+            let summed = impulse_ratio(|| {
+                y = p * y + if first { 1.0 } else { 0.0 };
+                first = false;
+                z = q * z + y;
+                z
+            });
+            let closed = lag_cascade_ratio(p, q);
+            assert!(
+                (closed / summed - 1.0).abs() < 1e-9,
+                "{p} {q}: {closed} vs {summed}"
+            );
+        }
+        // One lag: (1 − p²)/(1 + p²).
+        let p: f64 = 0.999_999_9;
+        let one = lag_cascade_ratio(p, 0.0);
+        assert!((one / ((1.0 - p * p) / (1.0 + p * p)) - 1.0).abs() < 1e-6);
+        // The bench's drift (10 kHz, corner 1e-4 Hz, roll-off 0.01 Hz): a long memory,
+        // a ratio of ~1e-7.
+        let lag = |f: f64| (-std::f64::consts::TAU * f * 1e-4).exp();
+        let r = lag_cascade_ratio(lag(1e-4), lag(0.01));
+        assert!(r > 0.0 && r < 1e-6, "{r}");
     }
 
     #[test]
