@@ -356,9 +356,21 @@ fn detection_band_jitter_of_the_default_and_the_loud_bench() {
     let loud = jitter_report(&loud_bench);
     println!("loud-jitter bench:");
     print(&loud);
-    // The default bench's θy passes 100 Hz – 1 kHz (its mount resonances stay under the curve)...
+    // The default bench passes every detection-band verdict, none of them marginal (its bench
+    // file's design constraint: the open-loop 95 % spectra stay below the IMC-input curves)...
+    let judged: Vec<&Verdict> = default
+        .iter()
+        .filter(|v| v.id.starts_with("accept.jitter."))
+        .collect();
+    assert_eq!(
+        judged.len(),
+        16,
+        "four DOFs, the whole band and three decades each"
+    );
+    for v in judged {
+        assert_eq!(v.outcome, Outcome::Pass, "{v:?}");
+    }
     let id = "accept.jitter.theta_y.100-1000hz";
-    assert_eq!(verdict(&default, id).outcome, Outcome::Pass);
     // ... the loud bench's raised 143 Hz resonance fails it, and the verdict says where.
     let v = verdict(&loud, id);
     assert_eq!(v.outcome, Outcome::Fail, "{v:?}");

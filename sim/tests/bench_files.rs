@@ -127,6 +127,21 @@ fn non_physical_values_point_at_the_value() {
             "bad.toml:59:16: `requirements.shaping_abcd`: the shaping-optics matrix is singular (determinant 0)"
         ],
     );
+    // The optional drift roll-off, when given, is a frequency like its neighbours.
+    check(
+        "drift_rolloff_hz = 0.01 #",
+        "drift_rolloff_hz = -0.01 #",
+        expect![
+            "bad.toml:149:20: `plant.jitter.x.drift_rolloff_hz`: a frequency must be positive, found -0.01"
+        ],
+    );
+    check(
+        "drift_rolloff_hz = 0.01 #",
+        "drift_rolloff_hz = nan #",
+        expect![
+            "bad.toml:149:20: `plant.jitter.x.drift_rolloff_hz`: must be a finite number, found NaN"
+        ],
+    );
     // Several problems: the first is located, the count of the rest is given.
     check(
         "wavelength_m = 1.064e-6",
