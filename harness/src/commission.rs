@@ -685,27 +685,26 @@ async fn run_steps(
     )
     .await?;
     let closed_files = record_files(dir, "closed-loop", &closed_rec)?;
-    progress.doing("servo off: the mirrors ramp to their safe voltages");
-    servo.disengage();
-    let settle = accept::open_loop_settle(&servo, cal.centred_v);
+    // Open loop: the mirrors held exactly where the locked loop left them (the
+    // beam centred), the servo off: a servo whose safe voltages are those outputs.
+    progress.doing("servo off, mirrors held where the loop left them");
     let rate_hz = servo.config().sample_rate_hz;
-    {
-        let mut w = lockstep::wire(rig, &mut servo, next_sync);
-        w.run(
-            (settle.as_secs_f64() * rate_hz).round() as u64,
-            |_| bpc_daq::servo::Excitation::default(),
-            |_, _| {},
-        )
-        .await?;
-        next_sync = w.next_sync;
-    }
+    let mut held = {
+        let mut config = servo.config().clone();
+        let out = servo.test_points().output_v;
+        for (l, v) in config.limits.iter_mut().zip(out) {
+            l.safe_v = v;
+        }
+        bpc_daq::servo::Servo::new(config, &inputs.correctors)
+            .map_err(|e| CalibrationError::measurement("accept", format!("the held servo: {e}")))?
+    };
     progress.doing(&format!(
         "open loop: recording {} s (detection-band jitter, sensing noise)",
         a.open_loop_s
     ));
     let open_rec = accept::record(
         rig,
-        &mut servo,
+        &mut held,
         &mut next_sync,
         a.open_loop_s,
         scale,
@@ -716,7 +715,14 @@ async fn run_steps(
     .await?;
     let open_files = record_files(dir, "open-loop", &open_rec)?;
     progress.doing("judging: spectra, RMS, 95 % percentiles");
-    let reports = accept::judge(rate_hz, &closed_rec, &open_rec, &plan, &inputs.curves)?;
+    let reports = accept::judge(
+        rate_hz,
+        &closed_rec,
+        &open_rec,
+        &plan,
+        &inputs.curves,
+        &cal.control_matrix,
+    )?;
     for r in &reports {
         verdicts.extend(r.verdicts.iter().cloned());
     }
@@ -801,7 +807,14 @@ pub fn rejudge(
     };
     let closed = rebuild(&recorded.closed_loop)?;
     let open = rebuild(&recorded.open_loop)?;
-    let reports = accept::judge(recorded.rate_hz, &closed, &open, plan, curves)?;
+    let reports = accept::judge(
+        recorded.rate_hz,
+        &closed,
+        &open,
+        plan,
+        curves,
+        &cal.control_matrix,
+    )?;
     Ok(AcceptanceResults {
         plan: plan.clone(),
         rate_hz: recorded.rate_hz,

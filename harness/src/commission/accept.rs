@@ -5,7 +5,7 @@
 //! - **closed loop** (locked and settled): the in-loop error per DOF and, on
 //!   the embedded bench, the true beam at the reference plane (the truth
 //!   tap), aligned by sample index: (a) low-frequency accuracy;
-//! - **open loop** (servo off, mirrors at their safe voltages): the sensed
+//! - **open loop** (servo off, the mirrors held where the loop left them): the sensed
 //!   DOFs for (b) the detection-band 95 % spectra, and the FF tilts against
 //!   the PSD's for (c) the sensing noise.
 //!
@@ -17,7 +17,7 @@
 //! normalised signals): `bpc accept --from RUN` judges again without devices.
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{SystemTime, UNIX_EPOCH};
 
 use bpc_daq::requirements::RequirementCurve;
 use bpc_daq::servo::{Excitation, Servo, ServoInput};
@@ -34,7 +34,8 @@ use crate::calibration::CalibrationError;
 use crate::calibration::readout::psd;
 use crate::closed_loop::{LockstepPlan, Period, run_lockstep_witnessed};
 use crate::measure::acceptance::{
-    AcceptancePlan, Report, detection_band_jitter, low_frequency_accuracy, sensing_noise,
+    AcceptancePlan, Report, detection_band_jitter, low_frequency_accuracy, quadrant_sensing_noise,
+    sensing_noise,
 };
 use crate::rig::Rig;
 
@@ -52,6 +53,10 @@ pub struct Record {
     pub psd_tilt_rad: [Vec<f64>; 2],
     /// The true beam at the reference plane (embedded virtual bench).
     pub truth: Option<[Vec<f64>; 4]>,
+    /// Raw NF segment samples.
+    pub nf_counts: Vec<[i32; 4]>,
+    /// Raw FF segment samples.
+    pub ff_counts: Vec<[i32; 4]>,
 }
 
 /// Where a record's files are and what they hold (in `acceptance.json`).
@@ -237,6 +242,8 @@ pub async fn record(
                     tap.push(k, i, s);
                 }
             }
+            rec.nf_counts.push(p.nf.map_or([0; 4], |s| s.1));
+            rec.ff_counts.push(p.ff.map_or([0; 4], |s| s.1));
             if p.servo.test_points().now != p.n {
                 lost += 1;
             }
@@ -402,6 +409,8 @@ pub fn from_raw(
             ff_v: b.map(|c| counts_to_volts(c, ADC_GAIN)),
         };
         servo.step(index, &input, &Excitation::default());
+        rec.nf_counts.push(a);
+        rec.ff_counts.push(b);
         for (v, e) in rec.dofs.iter_mut().zip(servo.test_points().error) {
             v.push(e);
         }
@@ -432,13 +441,19 @@ pub fn from_raw(
     Ok(rec)
 }
 
-/// The three acceptance measurements of a closed-loop and an open-loop record.
+/// The three acceptance measurements of a closed-loop and an open-loop record
+/// (`control` is the loop's control matrix). The sensing-noise report also
+/// carries, as traces only, the FF-against-PSD residual: a bound of the sum of
+/// both sensors' noises, informative where the PSD is quieter than the
+/// quadrants (on the default bench it is not: its readout sits near
+/// 2 nrad/√Hz).
 pub fn judge(
     rate_hz: f64,
     closed: &Record,
     open: &Record,
     plan: &AcceptancePlan,
     curves: &[RequirementCurve],
+    control: &[[f64; 4]; 4],
 ) -> Result<[Report; 3], StepError> {
     fn s(r: &Record) -> [&[f64]; 4] {
         std::array::from_fn(|d| r.dofs[d].as_slice())
@@ -460,7 +475,15 @@ pub fn judge(
         plan.marginal,
     )?;
     let jitter = detection_band_jitter(rate_hz, s(open), curves, &plan.jitter, plan.marginal)?;
-    let sensing = sensing_noise(
+    let mut sensing = quadrant_sensing_noise(
+        rate_hz,
+        &open.nf_counts,
+        &open.ff_counts,
+        control,
+        &plan.sensing,
+        plan.marginal,
+    )?;
+    let witness = sensing_noise(
         rate_hz,
         [open.dofs[2].as_slice(), open.dofs[3].as_slice()],
         [
@@ -470,16 +493,11 @@ pub fn judge(
         &plan.sensing,
         plan.marginal,
     )?;
+    sensing
+        .traces
+        .extend(witness.traces.into_iter().map(|mut t| {
+            t.label = "witness_residual".into();
+            t
+        }));
     Ok([lf, jitter, sensing])
-}
-
-/// How long the outputs take to reach their safe voltages after the servo is
-/// switched off, plus a margin: the open-loop record starts after it.
-pub fn open_loop_settle(servo: &Servo, centred_v: [f64; 4]) -> Duration {
-    let cfg = servo.config();
-    let worst_v = (0..4)
-        .map(|a| (centred_v[a] - cfg.limits[a].safe_v).abs())
-        .fold(0.0, f64::max);
-    let samples = worst_v / cfg.trip.ramp_v_per_sample + 0.5 * cfg.sample_rate_hz;
-    Duration::from_secs_f64(samples / cfg.sample_rate_hz)
 }

@@ -322,7 +322,7 @@ fn acceptance_section(a: &AcceptanceResults) -> Section {
         "Closed loop (locked and settled) {} s; open loop (servo off) {} s, at {} Hz. \
          (a) the RMS below {} Hz of the true beam (virtual bench) and of the in-loop error against \
          the budget; (b) the 95 % spectra of the open loop against the IMC-input requirement \
-         curves; (c) the sensing noise bound from the FF tilts against the PSD's.",
+         curves; (c) the sensing noise of the quadrants, each split in two halves that see the same spot with independent noise, through the control matrix.",
         a.closed_loop.samples as f64 / a.rate_hz,
         a.open_loop.samples as f64 / a.rate_hz,
         a.rate_hz,
@@ -388,7 +388,7 @@ fn acceptance_section(a: &AcceptanceResults) -> Section {
                 .push(Series::dashed("limit", pairs(t, &t.limit)).with_color(LIMIT));
             s.figures.push(Figure::single(
                 format!("sensing-{dof}"),
-                format!("{dof}: sensing noise bound (FF against PSD)"),
+                format!("{dof}: sensing noise"),
                 p,
             ));
         }

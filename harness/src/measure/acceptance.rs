@@ -247,6 +247,14 @@ pub enum AcceptanceError {
     /// No requirement curve for a DOF.
     #[error("no requirement curve for {0}")]
     NoCurve(Dof),
+    /// A quadrant sample without light on a pair of segments.
+    #[error(
+        "{what}: a quadrant sample has no light on a pair of segments (beam off the quadrant?)"
+    )]
+    NoLight {
+        /// Which check.
+        what: String,
+    },
     /// The band judged is empty (no bin between its edges).
     #[error("{what}: no frequency bin in [{low_hz}, {high_hz}] Hz")]
     EmptyBand {
@@ -660,6 +668,150 @@ pub fn sensing_noise(
             label: "residual".to_string(),
             dof,
             limit: vec![plan.limit_rad_per_rthz; asd.len()],
+            frequency_hz: band.frequency_hz,
+            asd,
+            cumulative_rms: cum.value,
+        });
+    }
+    Ok(Report { traces, verdicts })
+}
+
+/// The normalised half-quadrant signals of one sample, `[h_top, h_bottom,
+/// v_right, v_left]`: the horizontal difference of the upper segments (1, 4)
+/// and of the lower ones (2, 3), the vertical difference of the right
+/// segments (1, 2) and of the left ones (4, 3), each over its own pair's sum
+/// (segments in the paper's order: 1 (+x,+y), 2 (+x,−y), 3 (−x,−y), 4 (−x,+y));
+/// `None` when a pair has no light.
+pub fn half_quadrants(s: &[i32; 4]) -> Option<[f64; 4]> {
+    let [s1, s2, s3, s4] = s.map(f64::from);
+    let d = |a: f64, b: f64| (a + b > 0.0).then(|| (a - b) / (a + b));
+    Some([d(s1, s4)?, d(s2, s3)?, d(s1, s2)?, d(s4, s3)?])
+}
+
+/// (c) Sensing noise of the four DOFs from the quadrants alone, by splitting
+/// each quadrant in two halves (see the derivation below), combined through
+/// the control matrix the loop uses.
+///
+/// Per quadrant and direction, the two halves see the same spot position with
+/// independent segment noise: for a spot on rectangular segments the
+/// horizontal difference of the upper pair `(1 − 4)/(1 + 4)` depends on `x`
+/// exactly as the full signal does, so with `a` = upper and `b` = lower
+/// `ASD_a·√(1 − γ²)` is `√(N_a + N_b)`. With the spot centred and white
+/// segment noise `e` on a total `Σ`, a half has `N = 2√2·e/Σ` and the full
+/// signal `2e/Σ` (its horizontal and vertical noises uncorrelated), so the full
+/// signal's noise PSD is a quarter of the residual PSD. The DOF noise is then
+/// `N_dof = Σ_s C[dof][s]²·N_s` over the four normalised signals `s` (NF h, NF
+/// v, FF h, FF v) — the readout noise the loop injects, in beam units; noise
+/// common to both halves (a moving quadrant, which is beam motion to the loop)
+/// is not in it.
+///
+/// `nf`, `ff` are the raw segment samples of the two quadrants (same record,
+/// beam centred), `control` the control matrix `C[dof][signal]`. Verdicts
+/// `accept.sensing.theta_y`, `accept.sensing.theta_x`: the largest tilt noise
+/// ASD over the plan's band against its limit. Traces `quadrant_noise` for
+/// all four DOFs.
+pub fn quadrant_sensing_noise(
+    sample_rate_hz: f64,
+    nf: &[[i32; 4]],
+    ff: &[[i32; 4]],
+    control: &[[f64; 4]; 4],
+    plan: &SensingPlan,
+    marginal: f64,
+) -> Result<Report, AcceptanceError> {
+    let what = "quadrant sensing noise";
+    if nf.len() != ff.len() {
+        return Err(AcceptanceError::LengthMismatch {
+            what: what.to_string(),
+            first: nf.len(),
+            second: ff.len(),
+        });
+    }
+    // Residual PSD of each normalised signal [NF h, NF v, FF h, FF v].
+    let mut noise: Vec<Spectrum> = Vec::with_capacity(4);
+    for board in [nf, ff] {
+        let mut halves: [Vec<f64>; 4] = std::array::from_fn(|_| Vec::with_capacity(board.len()));
+        for s in board {
+            let h = half_quadrants(s).ok_or_else(|| AcceptanceError::NoLight {
+                what: what.to_string(),
+            })?;
+            for (v, x) in halves.iter_mut().zip(h) {
+                v.push(x);
+            }
+        }
+        for (a, b) in [(0usize, 1usize), (2, 3)] {
+            let cfg = WelchConfig::new(sample_rate_hz, segment_len(plan.segment_s, sample_rate_hz))
+                .signal_unit("1");
+            let mut cw = CrossWelch::new(cfg, "1").map_err(spectra_err(what))?;
+            cw.push(&halves[a], &halves[b]).map_err(spectra_err(what))?;
+            let pa = cw.psd_x().map_err(spectra_err(what))?;
+            let coh = cw.coherence().map_err(spectra_err(what))?;
+            noise.push(Spectrum {
+                value: pa
+                    .value
+                    .iter()
+                    .zip(&coh.value)
+                    .map(|(p, g)| 0.25 * p * (1.0 - g).clamp(0.0, 1.0))
+                    .collect(),
+                ..pa
+            });
+        }
+    }
+    let mut traces = Vec::new();
+    let mut verdicts = Vec::new();
+    for dof in Dof::ALL {
+        let d = dof.index();
+        let unit = if dof.is_tilt() { "rad" } else { "m" };
+        let psd = Spectrum {
+            value: (0..noise[0].value.len())
+                .map(|i| {
+                    (0..4)
+                        .map(|s| control[d][s].powi(2) * noise[s].value[i])
+                        .sum()
+                })
+                .collect(),
+            units: Units::new(unit, Quantity::PowerSpectralDensity),
+            ..noise[0].clone()
+        };
+        let band = within(&psd, plan.low_hz, plan.high_hz);
+        if band.value.is_empty() {
+            return Err(AcceptanceError::EmptyBand {
+                what: format!("{what} {dof}"),
+                low_hz: plan.low_hz,
+                high_hz: plan.high_hz,
+            });
+        }
+        let asd: Vec<f64> = band.value.iter().map(|p| p.sqrt()).collect();
+        let cum = cumulative_rms(&band).map_err(spectra_err(what))?;
+        if dof.is_tilt() {
+            let (w, i) = worst(&asd, 0..asd.len()).unwrap_or((f64::NAN, 0));
+            verdicts.push(Verdict::new(
+                format!("accept.sensing.{dof}"),
+                STEP,
+                format!(
+                    "{dof}: sensing noise of the quadrants (split-quadrant residual through the control matrix) over {}–{} Hz",
+                    plan.low_hz, plan.high_hz
+                ),
+                Limit::Below {
+                    max: plan.limit_rad_per_rthz,
+                },
+                marginal,
+                w,
+                asd_unit(dof),
+                Location {
+                    dof: Some(dof.name().to_string()),
+                    frequency_hz: Some(band.frequency_hz[i]),
+                    band_hz: Some((plan.low_hz, plan.high_hz)),
+                },
+            ));
+        }
+        traces.push(Trace {
+            label: "quadrant_noise".to_string(),
+            dof,
+            limit: if dof.is_tilt() {
+                vec![plan.limit_rad_per_rthz; asd.len()]
+            } else {
+                Vec::new()
+            },
             frequency_hz: band.frequency_hz,
             asd,
             cumulative_rms: cum.value,
