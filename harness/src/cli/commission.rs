@@ -183,11 +183,10 @@ pub fn print_summary(verdicts: &[Verdict], stopped_early: Option<&str>) {
     }
     for v in verdicts.iter().filter(|v| v.outcome != Outcome::Pass) {
         println!(
-            "{:<8} {}: {} {} (limit {}) at {}",
+            "{:<8} {}: {} (limit {}) at {}",
             v.outcome.name().to_uppercase(),
             v.id,
             bpc_harness::report::format_measured(v),
-            "",
             bpc_harness::report::format_limit(&v.limit, &v.unit),
             bpc_harness::report::format_location(&v.worst_at),
         );

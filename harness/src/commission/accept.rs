@@ -133,11 +133,12 @@ impl RawTap {
     }
 
     fn push(&mut self, k: usize, index: u64, sample: [i32; 4]) {
-        if let Some(b) = &mut self.open[k] {
-            if b.end_index() == index && b.samples.len() < BLOCK {
-                b.samples.push(sample);
-                return;
-            }
+        if let Some(b) = &mut self.open[k]
+            && b.end_index() == index
+            && b.samples.len() < BLOCK
+        {
+            b.samples.push(sample);
+            return;
         }
         let gap = self.open[k]
             .as_ref()
@@ -329,7 +330,7 @@ pub fn truth_bytes(truth: &[Vec<f64>; 4]) -> Vec<u8> {
 
 /// Read a truth file written by [`truth_bytes`].
 pub fn truth_from_bytes(bytes: &[u8], path: &Path) -> Result<[Vec<f64>; 4], CalibrationError> {
-    if bytes.len() % 32 != 0 {
+    if !bytes.len().is_multiple_of(32) {
         return Err(CalibrationError::measurement(
             STEP,
             format!(
@@ -381,10 +382,10 @@ pub fn from_raw(
             };
             for (j, s) in b.samples.iter().enumerate() {
                 let index = b.first_index + j as u64 * b.index_stride;
-                if let Some(i) = index.checked_sub(files.first_index) {
-                    if (i as usize) < n {
-                        counts[k][i as usize] = Some(*s);
-                    }
+                if let Some(i) = index.checked_sub(files.first_index)
+                    && (i as usize) < n
+                {
+                    counts[k][i as usize] = Some(*s);
                 }
             }
         }
@@ -393,9 +394,10 @@ pub fn from_raw(
         first_index: files.first_index,
         ..Record::default()
     };
-    for i in 0..n {
+    let [nf, ff, psd_counts] = &counts;
+    for (i, ((a, b), w)) in nf.iter().zip(ff).zip(psd_counts).enumerate() {
         let index = files.first_index + i as u64;
-        let (Some(a), Some(b), Some(w)) = (counts[0][i], counts[1][i], counts[2][i]) else {
+        let (Some(a), Some(b), Some(w)) = (*a, *b, *w) else {
             return Err(CalibrationError::measurement(
                 STEP,
                 format!(

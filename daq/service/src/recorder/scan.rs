@@ -428,11 +428,11 @@ pub fn read_raw(path: &Path) -> Result<Vec<crate::stream::RawBlock>, RecorderErr
         let Found::Message(m) = found else {
             return Ok(());
         };
-        if !m
+        if m
             .channel
             .schema
             .as_ref()
-            .is_some_and(|s| s.name == schema::RAW_SCHEMA_NAME)
+            .is_none_or(|s| s.name != schema::RAW_SCHEMA_NAME)
         {
             return Ok(());
         }
