@@ -38,9 +38,11 @@ use crate::calibration::actuators::{
     calibrate_psd, relax_hysteresis,
 };
 use crate::calibration::readout::Boards;
+use crate::calibration::response::{AxisResponse, Hysteresis, HysteresisPlan, measure_hysteresis};
 use crate::calibration::sensing::{
     CentringPlan, LinePlan, SensingGain, calibrate_far_field, calibrate_near_field, centre_beam,
 };
+use crate::calibration::sensing_matrix::{SensingMatrixPlan, measure_sensing_matrix};
 use crate::closed_loop::LoopCalibration;
 use crate::measure::acceptance::{
     AcceptanceError, AcceptancePlan, JitterPlan, LowFrequencyPlan, Report, SensingPlan,
@@ -52,7 +54,7 @@ use crate::run_dir::{RunDir, RunDirError, sha256_hex};
 use crate::verdict::{Location, Outcome, Verdict, overall};
 
 /// Version of `calibration.json`'s layout.
-pub const CALIBRATION_VERSION: u32 = 1;
+pub const CALIBRATION_VERSION: u32 = 2;
 
 /// What a run reports on its way (a progress bar, a log, a test).
 pub trait Progress {
@@ -88,11 +90,52 @@ pub struct Calibration {
     pub sensing_gain: [(f64, f64); 4],
     /// The theory's sensing gains for the same bench (exact, with the gap).
     pub sensing_gain_theory: [f64; 4],
-    /// The sensing matrix the loop uses: the theory's cross-couplings with the
-    /// measured diagonal.
+    /// The sensing matrix the loop uses: the measured 4×4 matrix (cross-couplings
+    /// included) with the diagonal of the dedicated gain calibrations.
     pub sensing_matrix: [[f64; 4]; 4],
     /// Its inverse, the control matrix `C[dof][signal]`.
     pub control_matrix: [[f64; 4]; 4],
+    /// Fit residuals of the PSD and piezo calibrations.
+    pub residuals: FitResiduals,
+    /// The full 4×4 sensing matrix as measured, beside the theory.
+    pub matrix: MatrixReport,
+    /// The hysteresis loop of each axis (`[pzt1.x, pzt1.y, pzt2.x, pzt2.y]`).
+    pub hysteresis: Vec<Hysteresis>,
+    /// The transfer function of each axis by swept sine (measured in lockstep,
+    /// after the other calibrations; empty when the run stopped before).
+    #[serde(default)]
+    pub response: Vec<AxisResponse>,
+}
+
+/// RMS residuals of the calibration fits.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, serde::Deserialize)]
+pub struct FitResiduals {
+    /// PSD: normalised reading against stage position (normalised units).
+    pub psd_normalised: f64,
+    /// Piezo staircases: mirror tilt against voltage, rad, per axis.
+    pub piezo_rad: [f64; 4],
+}
+
+/// The measured 4×4 sensing matrix (rows NF_h, NF_v, FF_h, FF_v; columns x,
+/// y, θy, θx) and what follows from it.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, serde::Deserialize)]
+pub struct MatrixReport {
+    /// Measured, normalised signal per m or per rad.
+    pub measured: [[f64; 4]; 4],
+    /// Standard error of each entry.
+    pub sigma: [[f64; 4]; 4],
+    /// The optics theory's matrix (exact, with the gap and the leaks).
+    pub theory: [[f64; 4]; 4],
+    /// Condition number (`σ_max/σ_min`, SI units) of the measured matrix.
+    pub condition_number: f64,
+    /// The same for the theory's matrix.
+    pub theory_condition_number: f64,
+    /// Decoupling of the measured control matrix on the theory's plant, dB.
+    pub decoupling_db: [[f64; 4]; 4],
+    /// Driving matrix, volts per DOF (rows DAC axes, columns x, y, θy, θx).
+    pub driving_v_per_dof: [[f64; 4]; 4],
+    /// Small-signal tilt per volt of each axis at the line amplitude, rad/V.
+    pub small_signal_gain_rad_per_v: [f64; 4],
 }
 
 impl Calibration {
@@ -216,6 +259,47 @@ pub async fn calibrate(
         ));
         piezo.push(cal);
     }
+    let mut hysteresis = Vec::new();
+    for (axis, axis_name) in AXES.iter().enumerate() {
+        progress.doing(&format!(
+            "piezo {}: hysteresis loop (up and down a staircase)",
+            axis_name
+        ));
+        let a = &c.actuators;
+        let mut boards = Boards {
+            adcs: vec![("PSD board", &mut rig.psd)],
+            dac: &mut rig.dac,
+        };
+        let h = measure_hysteresis(
+            &mut boards,
+            axis,
+            &psd_cal,
+            &geometry,
+            &HysteresisPlan {
+                rest_v: zero,
+                low_v: a.hysteresis_low_v,
+                high_v: a.hysteresis_high_v,
+                steps: a.hysteresis_steps,
+                settle_samples: a.hysteresis_settle_samples,
+                average_samples: a.hysteresis_average_samples,
+                plateau_margin_v: (a.hysteresis_high_v - a.hysteresis_low_v) / 4.0,
+            },
+        )
+        .await?;
+        verdicts.push(check(
+            format!("calibrate.actuators.{}.hysteresis", axis_name),
+            "calibrate.actuators",
+            format!(
+                "{}: hysteresis loop width over its tilt span ({}–{} V)",
+                axis_name, a.hysteresis_low_v, a.hysteresis_high_v
+            ),
+            &a.hysteresis_fraction,
+            h.width_fraction,
+            "1",
+            Some(axis_name),
+        ));
+        hysteresis.push(h);
+    }
     progress.doing("relaxing the piezos' hysteresis");
     {
         let mut boards = Boards {
@@ -315,13 +399,61 @@ pub async fn calibrate(
             .await?,
         );
     }
-    rig.nf.stop().await.map_err(dev("NF board"))?;
-    rig.psd.stop().await.map_err(dev("PSD board"))?;
-
     let theory = Theory::derive(&rig.bench);
     let t = theory.sensing_matrix.0;
+    progress.doing("the full 4×4 sensing matrix: one DOF driven at a time");
+    rig.ff.start().await.map_err(dev("FF board"))?;
+    let piezo_cals: [PiezoCalibration; 4] = piezo
+        .clone()
+        .try_into()
+        .map_err(|_| CalibrationError::measurement("sensing matrix", "four piezo axes needed"))?;
+    let m = {
+        let mut boards = Boards {
+            adcs: vec![
+                ("PSD board", &mut rig.psd),
+                ("NF board", &mut rig.nf),
+                ("FF board", &mut rig.ff),
+            ],
+            dac: &mut rig.dac,
+        };
+        measure_sensing_matrix(
+            &mut boards,
+            &psd_cal,
+            &piezo_cals,
+            &geometry,
+            &theory.sensing_matrix,
+            &SensingMatrixPlan {
+                rest_v: rest,
+                frequency_hz: s.line_hz,
+                tilt_amplitude_v: s.ff_amplitude_v,
+                shift_amplitude_v: s.nf_amplitude_v,
+                settle_samples: s.settle_samples,
+                samples: s.samples,
+                pzt2_to_reference_m: plant.actuators.pzt2_to_reference_m,
+            },
+        )
+        .await?
+    };
+    rig.ff.stop().await.map_err(dev("FF board"))?;
+    rig.nf.stop().await.map_err(dev("NF board"))?;
+    rig.psd.stop().await.map_err(dev("PSD board"))?;
+    verdicts.push(check(
+        "calibrate.sensing.condition_ratio",
+        "calibrate.sensing",
+        format!(
+            "condition number of the measured 4×4 sensing matrix over the theory's ({:.4e})",
+            m.theory_condition_number
+        ),
+        &s.condition_ratio,
+        m.condition_number / m.theory_condition_number,
+        "1",
+        None,
+    ));
+
     let gains = gains.map(|g| g.expect("all four measured above"));
-    let mut sensing = t;
+    // The loop's matrix: the measured one (cross-couplings included), its
+    // diagonal from the dedicated gain calibrations.
+    let mut sensing = m.measured.0;
     for (k, g) in gains.iter().enumerate() {
         sensing[k][k] = g.gain;
         verdicts.push(check(
@@ -353,6 +485,22 @@ pub async fn calibrate(
             sensing_gain_theory: std::array::from_fn(|k| t[k][k]),
             sensing_matrix: sensing,
             control_matrix: control.0,
+            residuals: FitResiduals {
+                psd_normalised: psd_cal.fit.residual_rms,
+                piezo_rad: std::array::from_fn(|i| piezo[i].fit.residual_rms),
+            },
+            matrix: MatrixReport {
+                measured: m.measured.0,
+                sigma: m.sigma,
+                theory: t,
+                condition_number: m.condition_number,
+                theory_condition_number: m.theory_condition_number,
+                decoupling_db: m.decoupling_db,
+                driving_v_per_dof: m.driving_v_per_dof,
+                small_signal_gain_rad_per_v: m.small_signal_gain_rad_per_v,
+            },
+            hysteresis,
+            response: Vec::new(),
         },
         verdicts,
     ))
@@ -608,11 +756,22 @@ async fn run_steps(
         return Ok(RunSummary::new(verdicts, Some(why), start));
     }
 
-    // 4. The loop.
+    // 4. The loop (and, first, the actuators' transfer functions: they need one
+    // setpoint per sample, which the lockstep gives).
     progress.step(2, 3, "loop");
     progress.doing("switching the boards to the lockstep loop");
     let mut next_sync = lockstep::enter_lockstep(rig).await?;
+    let (response, v) = actuator_responses(rig, &mut next_sync, procedure, &cal, progress).await?;
+    let mut cal = cal;
+    cal.response = response;
+    dir.write_json("calibration.json", &cal)?;
+    verdicts.extend(v);
+    write_results(dir, &suite, &verdicts, &info.steps)?;
+    if let Some(why) = stop("the actuators' response", &verdicts) {
+        return Ok(RunSummary::new(verdicts, Some(why), start));
+    }
     let mut servo = lockstep::build_servo(&rig.bench, &cal.loop_calibration(), &inputs.correctors)?;
+    lockstep::start_loop_boards(rig).await?;
     let (loop_results, v, closed) = loop_step::run(
         rig,
         &mut servo,
@@ -828,4 +987,95 @@ pub fn rejudge(
 /// and `junit.xml` into `dir`.
 pub fn write_verdicts(dir: &RunDir, suite: &str, verdicts: &[Verdict]) -> Result<(), RunDirError> {
     write_results(dir, suite, verdicts, &[])
+}
+
+/// Each piezo axis's transfer function by swept sine, seen by the PSD with one
+/// setpoint per sample (the rig in lockstep, [`SyncPaced`]): flat-band gain and
+/// first resonance, judged against the procedure's `[calibrate.response]`.
+async fn actuator_responses(
+    rig: &mut Rig,
+    next_sync: &mut u64,
+    procedure: &Procedure,
+    cal: &Calibration,
+    progress: &mut dyn Progress,
+) -> Result<(Vec<AxisResponse>, Vec<Verdict>), StepError> {
+    use crate::calibration::readout::SyncPaced;
+    use crate::calibration::response::{SweepPlan, log_spaced_hz, measure_axis_response};
+    const STEP: &str = "calibrate.actuators";
+    let r = &procedure.calibrate.response;
+    let geometry = rig.geometry()?;
+    let psd_cal = PsdCalibration {
+        m_per_unit: cal.psd_m_per_unit.0,
+        m_per_unit_sigma: cal.psd_m_per_unit.1,
+        fit: crate::calibration::fit::LineFit {
+            slope: 0.0,
+            intercept: 0.0,
+            slope_sigma: 0.0,
+            residual_rms: cal.residuals.psd_normalised,
+            points: 0,
+        },
+    };
+    rig.psd
+        .start()
+        .await
+        .map_err(|e| CalibrationError::device(STEP, "PSD board", e))?;
+    let mut out = Vec::new();
+    let mut verdicts = Vec::new();
+    for (axis, axis_name) in AXES.iter().enumerate() {
+        progress.doing(&format!(
+            "piezo {}: swept sine {}–{} Hz, one setpoint per sample",
+            axis_name, r.start_hz, r.stop_hz
+        ));
+        let mut paced = SyncPaced {
+            board: &mut rig.psd,
+            next: *next_sync,
+        };
+        let response = {
+            let mut boards = Boards {
+                adcs: vec![("PSD board", &mut paced)],
+                dac: &mut rig.dac,
+            };
+            measure_axis_response(
+                &mut boards,
+                axis,
+                &psd_cal,
+                &geometry,
+                &SweepPlan {
+                    rest_v: cal.centred_v,
+                    amplitude_v: r.amplitude_v,
+                    frequencies_hz: log_spaced_hz(r.start_hz, r.stop_hz, r.points),
+                    settle_samples: r.settle_samples,
+                    min_samples: r.min_samples,
+                    min_periods: r.min_periods,
+                    flat_band_max_hz: r.flat_band_max_hz,
+                },
+            )
+            .await?
+        };
+        // One more SYNC with no setpoint after it: the sweep tagged its last
+        // setpoint with the next index, which the loop's first period uses.
+        paced
+            .next_block()
+            .await
+            .map_err(|e| CalibrationError::device(STEP, "PSD board", e))?;
+        *next_sync = paced.next;
+        verdicts.push(check(
+            format!("calibrate.actuators.{}.resonance", axis_name),
+            STEP,
+            format!(
+                "{}: first resonance of the axis (fit of a second-order response around the peak)",
+                axis_name
+            ),
+            &r.resonance_hz,
+            response.resonance_hz.unwrap_or(response.peak_hz),
+            "Hz",
+            Some(axis_name),
+        ));
+        out.push(response);
+    }
+    rig.psd
+        .stop()
+        .await
+        .map_err(|e| CalibrationError::device(STEP, "PSD board", e))?;
+    Ok((out, verdicts))
 }

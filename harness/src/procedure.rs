@@ -88,6 +88,8 @@ pub struct Calibrate {
     pub actuators: ActuatorStep,
     /// Sensing gains by injected lines.
     pub sensing: SensingStep,
+    /// The actuators' transfer functions.
+    pub response: ResponseStep,
 }
 
 /// PSD calibration.
@@ -124,6 +126,43 @@ pub struct ActuatorStep {
     pub relax_periods: u64,
     /// Measured gain over the bench file's nominal gain, per axis.
     pub gain_ratio: Check,
+    /// Hysteresis loop per axis: an up-down staircase from this voltage, V.
+    pub hysteresis_low_v: f64,
+    /// ... to this one, V.
+    pub hysteresis_high_v: f64,
+    /// Steps each way.
+    pub hysteresis_steps: usize,
+    /// Samples discarded after each step.
+    pub hysteresis_settle_samples: u64,
+    /// Samples averaged at each step.
+    pub hysteresis_average_samples: u64,
+    /// Loop width over the tilt span, per axis.
+    pub hysteresis_fraction: Check,
+}
+
+/// The actuators' transfer functions: a swept sine per axis seen by the PSD,
+/// one setpoint per sample (lockstep), up past the first resonance.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResponseStep {
+    /// Sine amplitude, V (inside the hysteresis play: the small-signal response).
+    pub amplitude_v: f64,
+    /// First frequency, Hz.
+    pub start_hz: f64,
+    /// Last frequency, Hz.
+    pub stop_hz: f64,
+    /// Log-spaced frequencies from start to stop.
+    pub points: usize,
+    /// Samples discarded at each frequency.
+    pub settle_samples: u64,
+    /// At least this many samples demodulated at each frequency.
+    pub min_samples: u64,
+    /// At least this many periods demodulated.
+    pub min_periods: f64,
+    /// The flat band's gain is the mean of the points up to here, Hz.
+    pub flat_band_max_hz: f64,
+    /// The first resonance, Hz (the loops need it far above their UGF).
+    pub resonance_hz: Check,
 }
 
 /// Sensing calibration.
@@ -152,6 +191,8 @@ pub struct SensingStep {
     pub centre_average_samples: u64,
     /// Measured gain over theory (exact, with the gap), per DOF.
     pub gain_ratio: Check,
+    /// Condition number of the measured 4×4 sensing matrix over the theory's.
+    pub condition_ratio: Check,
 }
 
 /// The loop measurement: the loops closed one DOF at a time after a
@@ -310,6 +351,20 @@ impl Procedure {
             return bad(
                 "approach_v",
                 "must be below the first step (a monotonic sweep)",
+            );
+        }
+        let a = &c.actuators;
+        if !(a.hysteresis_high_v > a.hysteresis_low_v && a.hysteresis_steps >= 4) {
+            return bad(
+                "hysteresis_high_v",
+                "above `hysteresis_low_v`, with `hysteresis_steps` ≥ 4",
+            );
+        }
+        let r = &c.response;
+        if !(r.start_hz > 0.0 && r.stop_hz > r.start_hz && r.points >= 5 && r.amplitude_v > 0.0) {
+            return bad(
+                "[calibrate.response]",
+                "0 < `start_hz` < `stop_hz`, `points` ≥ 5 and `amplitude_v` > 0",
             );
         }
         if c.sensing.line_hz.is_nan() || c.sensing.line_hz <= 0.0 {

@@ -138,6 +138,34 @@ fn the_default_run_passes_and_its_directory_holds_what_was_measured() {
             theory[k][k]
         );
     }
+    // The actuators' dynamics against the bench file: first resonances (Pzt1 1.6 kHz, Pzt2
+    // 1 kHz) within 2 % (the fit sees the zero-order hold's droop), and the hysteresis
+    // plateau near the play model's `g·w·2h` (creep during the loop lowers it a few %).
+    let axes = [plant.pzt1.x, plant.pzt1.y, plant.pzt2.x, plant.pzt2.y];
+    for (i, spec) in axes.iter().enumerate() {
+        let r = &cal["response"][i];
+        let f = r["resonance_hz"].as_f64().unwrap();
+        assert!(
+            within(f, spec.resonance_hz, 0.02),
+            "axis {i}: resonance {f} Hz"
+        );
+        let flat = r["flat_band_gain_rad_per_v"].as_f64().unwrap();
+        let small = spec.gain_rad_per_v * (1.0 - spec.hysteresis_weight);
+        assert!(
+            within(flat, small, 0.03),
+            "axis {i}: flat band {flat} vs {small}"
+        );
+        let h = cal["hysteresis"][i]["plateau_width_rad"].as_f64().unwrap();
+        let model = spec.gain_rad_per_v * spec.hysteresis_weight * 2.0 * spec.hysteresis_v;
+        assert!(
+            within(h, model, 0.10),
+            "axis {i}: hysteresis {h} vs {model}"
+        );
+    }
+    let m = &cal["matrix"];
+    let ratio =
+        m["condition_number"].as_f64().unwrap() / m["theory_condition_number"].as_f64().unwrap();
+    assert!(within(ratio, 1.0, 0.02), "condition number ratio {ratio}");
     // The report puts theory beside measurement.
     let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(

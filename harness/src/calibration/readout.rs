@@ -112,3 +112,57 @@ impl<A: QuadrantAdc, B: CanBus> Boards<'_, A, B> {
         Ok((n * 2 >= average).then(|| sum / n as f64))
     }
 }
+
+/// A sync-triggered board (one sample per frame, started) read one SYNC at a
+/// time: each [`QuadrantAdc::next_block`] grants the next sample (SYNC `next`)
+/// and returns it. A sequence written for free-running boards ([`Boards::run`]
+/// writes the setpoints after every block of its first board) then drives a
+/// lockstep bench with one setpoint per sample: a swept sine up to the
+/// piezos' resonances, which a free-running stream's blocks cannot update
+/// fast enough for.
+pub struct SyncPaced<'a, B: CanBus> {
+    /// The board.
+    pub board: &'a mut bpc_drivers::adc::driver::AdcDriver<B>,
+    /// SYNC index of the next sample.
+    pub next: u64,
+}
+
+impl<B: CanBus> QuadrantAdc for SyncPaced<'_, B> {
+    type Error = bpc_drivers::can::link::NodeError;
+
+    async fn identify(&mut self) -> Result<bpc_drivers::device::Identity, Self::Error> {
+        self.board.identify().await
+    }
+
+    async fn configure(
+        &mut self,
+        config: bpc_drivers::device::AdcConfig,
+    ) -> Result<(), Self::Error> {
+        self.board.configure(config).await
+    }
+
+    async fn start(&mut self) -> Result<(), Self::Error> {
+        self.board.start().await
+    }
+
+    async fn stop(&mut self) -> Result<(), Self::Error> {
+        self.board.stop().await
+    }
+
+    async fn next_block(&mut self) -> Result<SampleBlock, Self::Error> {
+        let n = self.next;
+        self.board.send_sync(n).await?;
+        self.next += 1;
+        loop {
+            let block = self.board.next_block().await?;
+            // A sample of an earlier SYNC (from before this sequence) is stale.
+            if block.first_index >= n {
+                return Ok(block);
+            }
+        }
+    }
+
+    async fn status(&mut self) -> Result<bpc_drivers::device::AdcStatus, Self::Error> {
+        self.board.status().await
+    }
+}

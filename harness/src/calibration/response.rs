@@ -62,7 +62,7 @@ pub struct SweepPlan {
 }
 
 /// One point of a transfer function.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ResponsePoint {
     /// Frequency, Hz.
     pub frequency_hz: f64,
@@ -75,7 +75,7 @@ pub struct ResponsePoint {
 }
 
 /// A piezo axis transfer function and what it says.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AxisResponse {
     /// DAC axis, 0..=3.
     pub axis: usize,
@@ -242,7 +242,7 @@ pub struct HysteresisPlan {
 }
 
 /// A measured hysteresis loop.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Hysteresis {
     /// DAC axis.
     pub axis: usize,

@@ -170,18 +170,137 @@ fn calibration_section(cal: &Calibration) -> Section {
             .collect(),
     };
     let signals = ["NF h", "NF v", "FF h", "FF v"];
+    let m = &cal.matrix;
+    s.paragraphs.push(format!(
+        "The full sensing matrix was measured one DOF at a time (cross-couplings included); \
+         its condition number is {:.4} (theory {:.4}). The loop's control matrix is the inverse \
+         of the measured matrix, its diagonal from the dedicated gain calibrations. Fit residuals \
+         (RMS): PSD {} normalised units; piezo staircases {} rad.",
+        m.condition_number,
+        m.theory_condition_number,
+        format_number(cal.residuals.psd_normalised),
+        cal.residuals
+            .piezo_rad
+            .iter()
+            .map(|r| format_number(*r))
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
     s.tables.push(matrix(
-        "Sensing matrix (normalised signal per DOF unit)",
+        "Sensing matrix, measured (normalised signal per m or per rad)",
+        &m.measured,
+        signals,
+        DOFS,
+    ));
+    s.tables.push(matrix(
+        "Sensing matrix, theory (exact optics with the gap)",
+        &m.theory,
+        signals,
+        DOFS,
+    ));
+    s.tables.push(matrix(
+        "Sensing matrix used by the loop (measured; diagonal from the gain calibrations)",
         &cal.sensing_matrix,
         signals,
         DOFS,
     ));
     s.tables.push(matrix(
-        "Control matrix (DOF unit per normalised signal), its inverse",
+        "Control matrix (DOF unit per normalised signal): the inverse of the loop's sensing matrix",
         &cal.control_matrix,
         DOFS,
         signals,
     ));
+    s.tables.push(matrix(
+        "Decoupling: the measured control matrix on the theory's plant, off-diagonal terms in dB",
+        &m.decoupling_db,
+        DOFS,
+        DOFS,
+    ));
+    s.tables.push(matrix(
+        "Driving matrix (V per DOF unit)",
+        &m.driving_v_per_dof,
+        AXES,
+        DOFS,
+    ));
+    if !cal.hysteresis.is_empty() {
+        s.tables.push(Table {
+            caption: "Hysteresis loops (mirror tilt)".into(),
+            header: [
+                "axis",
+                "loop width [rad]",
+                "plateau [rad]",
+                "span [rad]",
+                "width/span",
+            ]
+            .map(String::from)
+            .to_vec(),
+            rows: cal
+                .hysteresis
+                .iter()
+                .map(|h| {
+                    vec![
+                        AXES[h.axis].to_string(),
+                        format_number(h.width_rad),
+                        format_number(h.plateau_width_rad),
+                        format_number(h.span_rad),
+                        format!("{:.2} %", 100.0 * h.width_fraction),
+                    ]
+                })
+                .collect(),
+        });
+    }
+    if !cal.response.is_empty() {
+        s.tables.push(Table {
+            caption: "Actuator transfer functions (swept sine, small signal)".into(),
+            header: [
+                "axis",
+                "flat band [rad/V]",
+                "σ",
+                "peak [Hz]",
+                "resonance [Hz]",
+                "Q",
+            ]
+            .map(String::from)
+            .to_vec(),
+            rows: cal
+                .response
+                .iter()
+                .map(|r| {
+                    vec![
+                        AXES[r.axis].to_string(),
+                        format_number(r.flat_band_gain_rad_per_v),
+                        format_number(r.flat_band_gain_sigma_rad_per_v),
+                        format!("{:.0}", r.peak_hz),
+                        r.resonance_hz.map_or("-".into(), |f| format!("{f:.1}")),
+                        r.q.map_or("-".into(), |q| format!("{q:.1}")),
+                    ]
+                })
+                .collect(),
+        });
+        let mut p = Panel::new("frequency [Hz]", "mirror tilt per volt [rad/V]").log_log();
+        let colors = [MEASURED, MODEL, TRUTH, OPEN];
+        for (r, c) in cal.response.iter().zip(colors) {
+            p.series.push(
+                Series::line(
+                    AXES[r.axis],
+                    r.points
+                        .iter()
+                        .map(|q| (q.frequency_hz, q.gain_rad_per_v))
+                        .collect(),
+                )
+                .with_color(c),
+            );
+            if let Some(f) = r.resonance_hz {
+                p.markers
+                    .push(Marker::vline(format!("{} {:.0} Hz", AXES[r.axis], f), f));
+            }
+        }
+        s.figures.push(Figure::single(
+            "actuators",
+            "Piezo axes: transfer function by swept sine (PSD), first resonances",
+            p,
+        ));
+    }
     s
 }
 

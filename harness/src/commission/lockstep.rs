@@ -61,10 +61,10 @@ pub fn build_servo(
 }
 
 /// Put the rig in lockstep: the embedded bench's clock, then the NF, FF and
-/// PSD boards sync-triggered with one sample per frame; NF and FF started,
-/// the PSD left stopped until a record reads it (a board nobody reads fills
-/// its queue with stale samples). Returns the SYNC index of the first loop
-/// period.
+/// PSD boards sync-triggered with one sample per frame, all stopped: each
+/// phase starts the boards it reads ([`start_loop_boards`] for the loop; a
+/// board nobody reads fills its queue with stale samples). Returns the SYNC
+/// index of the first period.
 pub async fn enter_lockstep(rig: &mut Rig) -> Result<u64, CalibrationError> {
     const STEP: &str = "loop set-up";
     let rate_hz = rig.plant()?.rate_hz;
@@ -85,11 +85,20 @@ pub async fn enter_lockstep(rig: &mut Rig) -> Result<u64, CalibrationError> {
             .await
             .map_err(dev)?;
         board.set_mode(AdcMode::SyncTriggered).await.map_err(dev)?;
-        if name != "PSD board" {
-            board.start().await.map_err(dev)?;
-        }
     }
     Ok(rig.next_index().await.unwrap_or(1))
+}
+
+/// Start the NF and FF boards for the loop (sync-triggered, set up by
+/// [`enter_lockstep`]).
+pub async fn start_loop_boards(rig: &mut Rig) -> Result<(), CalibrationError> {
+    for (name, board) in [("NF board", &mut rig.nf), ("FF board", &mut rig.ff)] {
+        board
+            .start()
+            .await
+            .map_err(|e| CalibrationError::device("loop set-up", name, e))?;
+    }
+    Ok(())
 }
 
 /// The lockstep loop over the rig's NF, FF and DAC with `servo`, from SYNC `next_sync`.
