@@ -119,6 +119,7 @@ mod tests {
             sensing_gain_theory: [490.0, 430.0, 14000.0, 18000.0],
             sensing_matrix: [[1.0, 0.0, 0.0, 0.0]; 4],
             control_matrix: [[0.1, 0.2, 0.3, 0.4]; 4],
+            parts: vec!["psd".into(), "actuators".into(), "sensing".into()],
             residuals: Default::default(),
             matrix: Default::default(),
             hysteresis: Vec::new(),

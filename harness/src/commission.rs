@@ -80,6 +80,9 @@ pub struct Calibration {
     pub version: u32,
     /// The bench it was measured on.
     pub bench: String,
+    /// What was measured: `psd`, `actuators`, `sensing`, `response` (a run
+    /// stopped early, or `bpc calibrate psd`, has fewer).
+    pub parts: Vec<String>,
     /// PSD: metres of spot per normalised unit, and its standard error.
     pub psd_m_per_unit: (f64, f64),
     /// Piezo gains `[pzt1.x, pzt1.y, pzt2.x, pzt2.y]`, rad/V, with standard errors.
@@ -178,13 +181,60 @@ pub const DOFS: [&str; 4] = ["x", "y", "theta_y", "theta_x"];
 /// Names of the four piezo axes.
 pub const AXES: [&str; 4] = ["pzt1_x", "pzt1_y", "pzt2_x", "pzt2_y"];
 
-/// Steps 1–3: calibrate the PSD, the piezo axes and the sensing gains.
+/// How far a run goes: `bpc calibrate psd|actuators|sensing`, `bpc loop tf`
+/// and `bpc commission` are the same run stopped after different steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Until {
+    /// The PSD from stage steps.
+    Psd,
+    /// The piezo axes: staircases, hysteresis loops, transfer functions.
+    Actuators,
+    /// The sensing gains and the 4×4 sensing matrix (and every calibration
+    /// before it, the actuators' transfer functions included).
+    Sensing,
+    /// The loops closed and measured.
+    Loop,
+    /// Everything, acceptance included.
+    Accept,
+}
+
+impl Calibration {
+    /// A calibration of `bench` with nothing measured yet.
+    pub fn empty(bench: &str) -> Calibration {
+        Calibration {
+            version: CALIBRATION_VERSION,
+            bench: bench.to_string(),
+            parts: Vec::new(),
+            psd_m_per_unit: (0.0, 0.0),
+            piezo_rad_per_v: [(0.0, 0.0); 4],
+            centred_v: [0.0; 4],
+            sensing_gain: [(0.0, 0.0); 4],
+            sensing_gain_theory: [0.0; 4],
+            sensing_matrix: [[0.0; 4]; 4],
+            control_matrix: [[0.0; 4]; 4],
+            residuals: FitResiduals::default(),
+            matrix: MatrixReport::default(),
+            hysteresis: Vec::new(),
+            response: Vec::new(),
+        }
+    }
+
+    /// Whether a part (`psd`, `actuators`, `sensing`, `response`) was measured.
+    pub fn has(&self, part: &str) -> bool {
+        self.parts.iter().any(|p| p == part)
+    }
+}
+
+/// Steps 1–3: calibrate the PSD, the piezo axes and the sensing gains, up to
+/// `until` (the later parts stay as [`Calibration::empty`] has them).
 /// Returns the calibration and its verdicts.
 pub async fn calibrate(
     rig: &mut Rig,
     procedure: &Procedure,
+    until: Until,
     progress: &mut dyn Progress,
 ) -> Result<(Calibration, Vec<Verdict>), CalibrationError> {
+    let mut out = Calibration::empty(&rig.bench.name);
     let plant = rig.plant()?.clone();
     let geometry = rig.geometry()?;
     let zero = rig.zero_v()?;
@@ -216,6 +266,16 @@ pub async fn calibrate(
         "1",
         None,
     ));
+    out.psd_m_per_unit = (psd_cal.m_per_unit, psd_cal.m_per_unit_sigma);
+    out.residuals.psd_normalised = psd_cal.fit.residual_rms;
+    out.parts.push("psd".into());
+    if until == Until::Psd {
+        rig.psd
+            .stop()
+            .await
+            .map_err(|e| CalibrationError::device("PSD calibration", "PSD board", e))?;
+        return Ok((out, verdicts));
+    }
 
     // 2. Piezo axes.
     rig.dac
@@ -321,6 +381,14 @@ pub async fn calibrate(
         .stop()
         .await
         .map_err(|e| CalibrationError::device("piezo calibration", "PSD board", e))?;
+    out.piezo_rad_per_v = std::array::from_fn(|i| (piezo[i].gain_rad_per_v, piezo[i].gain_sigma));
+    out.residuals.piezo_rad = std::array::from_fn(|i| piezo[i].fit.residual_rms);
+    out.hysteresis = hysteresis.clone();
+    out.parts.push("actuators".into());
+    if until == Until::Actuators {
+        out.centred_v = zero;
+        return Ok((out, verdicts));
+    }
 
     // 3. Sensing.
     let s = &c.sensing;
@@ -472,38 +540,23 @@ pub async fn calibrate(
             format!("the measured sensing matrix: {e}"),
         )
     })?;
-    Ok((
-        Calibration {
-            version: CALIBRATION_VERSION,
-            bench: rig.bench.name.clone(),
-            psd_m_per_unit: (psd_cal.m_per_unit, psd_cal.m_per_unit_sigma),
-            piezo_rad_per_v: std::array::from_fn(|i| {
-                (piezo[i].gain_rad_per_v, piezo[i].gain_sigma)
-            }),
-            centred_v: rest,
-            sensing_gain: gains.map(|g| (g.gain, g.gain_sigma)),
-            sensing_gain_theory: std::array::from_fn(|k| t[k][k]),
-            sensing_matrix: sensing,
-            control_matrix: control.0,
-            residuals: FitResiduals {
-                psd_normalised: psd_cal.fit.residual_rms,
-                piezo_rad: std::array::from_fn(|i| piezo[i].fit.residual_rms),
-            },
-            matrix: MatrixReport {
-                measured: m.measured.0,
-                sigma: m.sigma,
-                theory: t,
-                condition_number: m.condition_number,
-                theory_condition_number: m.theory_condition_number,
-                decoupling_db: m.decoupling_db,
-                driving_v_per_dof: m.driving_v_per_dof,
-                small_signal_gain_rad_per_v: m.small_signal_gain_rad_per_v,
-            },
-            hysteresis,
-            response: Vec::new(),
-        },
-        verdicts,
-    ))
+    out.centred_v = rest;
+    out.sensing_gain = gains.map(|g| (g.gain, g.gain_sigma));
+    out.sensing_gain_theory = std::array::from_fn(|k| t[k][k]);
+    out.sensing_matrix = sensing;
+    out.control_matrix = control.0;
+    out.matrix = MatrixReport {
+        measured: m.measured.0,
+        sigma: m.sigma,
+        theory: t,
+        condition_number: m.condition_number,
+        theory_condition_number: m.theory_condition_number,
+        decoupling_db: m.decoupling_db,
+        driving_v_per_dof: m.driving_v_per_dof,
+        small_signal_gain_rad_per_v: m.small_signal_gain_rad_per_v,
+    };
+    out.parts.push("sensing".into());
+    Ok((out, verdicts))
 }
 
 /// The outcome of a whole run, for the exit code.
@@ -567,6 +620,8 @@ pub struct RunInputs {
     pub curves: Vec<RequirementCurve>,
     /// Where the curves came from (shown in the report).
     pub curves_source: String,
+    /// How far the run goes.
+    pub until: Until,
 }
 
 /// `run.json`: what was run, on what, and how it ended.
@@ -747,13 +802,16 @@ async fn run_steps(
 
     // 1–3. Calibrate.
     progress.step(1, 3, "calibrate");
-    let (cal, v) = calibrate(rig, procedure, progress).await?;
+    let (cal, v) = calibrate(rig, procedure, inputs.until, progress).await?;
     dir.write_json("calibration.json", &cal)?;
     verdicts.extend(v);
     write_results(dir, &suite, &verdicts, &info.steps)?;
     lap(info, "calibrate", dir)?;
     if let Some(why) = stop("calibration", &verdicts) {
         return Ok(RunSummary::new(verdicts, Some(why), start));
+    }
+    if inputs.until == Until::Psd {
+        return Ok(RunSummary::new(verdicts, None, start));
     }
 
     // 4. The loop (and, first, the actuators' transfer functions: they need one
@@ -764,11 +822,16 @@ async fn run_steps(
     let (response, v) = actuator_responses(rig, &mut next_sync, procedure, &cal, progress).await?;
     let mut cal = cal;
     cal.response = response;
+    cal.parts.push("response".into());
     dir.write_json("calibration.json", &cal)?;
     verdicts.extend(v);
     write_results(dir, &suite, &verdicts, &info.steps)?;
     if let Some(why) = stop("the actuators' response", &verdicts) {
         return Ok(RunSummary::new(verdicts, Some(why), start));
+    }
+    if inputs.until <= Until::Sensing {
+        lap(info, "calibrate.actuators.response", dir)?;
+        return Ok(RunSummary::new(verdicts, None, start));
     }
     let mut servo = lockstep::build_servo(&rig.bench, &cal.loop_calibration(), &inputs.correctors)?;
     lockstep::start_loop_boards(rig).await?;
@@ -794,6 +857,9 @@ async fn run_steps(
             Some("a loop could not be closed".into()),
             start,
         ));
+    }
+    if inputs.until == Until::Loop {
+        return Ok(RunSummary::new(verdicts, None, start));
     }
 
     // 5. Accept.

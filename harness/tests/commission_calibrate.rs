@@ -5,7 +5,7 @@
 //! bench's truth (the plant's parameters, and the optics core's exact
 //! response for the sensing gains), every calibration verdict passing.
 
-use bpc_harness::commission::{Quiet, calibrate};
+use bpc_harness::commission::{Quiet, Until, calibrate};
 use bpc_harness::procedure::Procedure;
 use bpc_harness::rig::Rig;
 use bpc_harness::verdict::Outcome;
@@ -26,7 +26,9 @@ async fn the_rig_calibrates_the_virtual_bench_within_1_percent() {
         .unwrap();
     assert_eq!(rig.identities.boards.len(), 4, "{:?}", rig.identities);
     let procedure = Procedure::default_procedure();
-    let (cal, verdicts) = calibrate(&mut rig, &procedure, &mut Quiet).await.unwrap();
+    let (cal, verdicts) = calibrate(&mut rig, &procedure, Until::Sensing, &mut Quiet)
+        .await
+        .unwrap();
 
     let (m, _) = cal.psd_m_per_unit;
     assert!(within(m, truth.psd.half_length_m, 0.01), "PSD {m}");
@@ -50,7 +52,8 @@ async fn the_rig_calibrates_the_virtual_bench_within_1_percent() {
             assert!((v - want).abs() < 1e-9, "C·S[{r}][{c}] = {v}");
         }
     }
-    assert_eq!(verdicts.len(), 1 + 4 + 4);
+    // PSD; per axis the gain and the hysteresis; per DOF the gain; the matrix condition.
+    assert_eq!(verdicts.len(), 1 + 4 + 4 + 4 + 1);
     for v in &verdicts {
         assert_eq!(v.outcome, Outcome::Pass, "{v:?}");
     }

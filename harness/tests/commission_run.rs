@@ -473,3 +473,72 @@ fn a_bad_procedure_is_refused_before_any_device_with_file_line_column() {
     assert_eq!(out.status.code(), Some(2));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_calibrations_and_the_loop_run_alone() {
+    let dir = fresh("calibrate-psd");
+    let out = bpc(&["calibrate", "psd", "-q", "--run-dir", dir.to_str().unwrap()]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = stdout(&out);
+    assert!(
+        text.contains("PSD: ") && text.contains("fit residual"),
+        "{text}"
+    );
+    let cal = json(&dir.join("calibration.json"));
+    assert_eq!(cal["parts"], serde_json::json!(["psd"]));
+    assert!(!dir.join("loop.json").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+
+    let dir = fresh("calibrate-sensing");
+    let out = bpc(&[
+        "calibrate",
+        "sensing",
+        "-q",
+        "--run-dir",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = stdout(&out);
+    for want in [
+        "first resonance",
+        "condition number",
+        "decoupling",
+        "theory",
+    ] {
+        assert!(text.contains(want), "{want}: {text}");
+    }
+    let cal = json(&dir.join("calibration.json"));
+    assert_eq!(
+        cal["parts"],
+        serde_json::json!(["psd", "actuators", "sensing", "response"])
+    );
+    assert!(!dir.join("loop.json").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+
+    let dir = fresh("loop-tf");
+    let out = bpc(&["loop", "tf", "-q", "--run-dir", dir.to_str().unwrap()]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = stdout(&out);
+    assert!(
+        text.contains("SweptSine") && text.contains("Noise"),
+        "{text}"
+    );
+    assert!(dir.join("loop.json").exists());
+    assert!(!dir.join("acceptance.json").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

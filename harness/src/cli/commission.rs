@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Context as _;
 use bpc_daq::servo::CorrectorSet;
-use bpc_harness::commission::{self, RunInputs, document};
+use bpc_harness::commission::{self, RunInputs, RunSummary, Until, document};
 use bpc_harness::procedure::{DEFAULT_TOML, Procedure};
 use bpc_harness::report::write_report;
 use bpc_harness::requirements::{derive_imc, load_itf_dir, stand_in_itf};
@@ -28,6 +28,18 @@ use super::{EXIT_ACCEPTANCE_FAILED, EXIT_ERROR};
 /// when every verdict passes (marginal ones included), 3 when one fails, 1 on an error.
 #[derive(Debug, clap::Args)]
 pub struct Args {
+    #[command(flatten)]
+    run: RunArgs,
+    /// Directory with the ITF-input requirement curves itf-x.csv, itf-y.csv, itf-theta_y.csv,
+    /// itf-theta_x.csv (the IMC-input curves are derived from them with the bench's shaping
+    /// optics and IMC filtering). Default: the shipped stand-ins (fixtures/requirements/).
+    #[arg(long)]
+    requirements: Option<PathBuf>,
+}
+
+/// What every run-like subcommand (`commission`, `calibrate`, `loop tf`) takes.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
     /// Directory under which the run directory `<timestamp>/` is created.
     #[arg(long, default_value = "runs")]
     out: PathBuf,
@@ -46,11 +58,6 @@ pub struct Args {
     /// Corrector designs of the servo (TOML). Default: fixtures/servo/default-correctors.toml.
     #[arg(long)]
     correctors: Option<PathBuf>,
-    /// Directory with the ITF-input requirement curves itf-x.csv, itf-y.csv, itf-theta_y.csv,
-    /// itf-theta_x.csv (the IMC-input curves are derived from them with the bench's shaping
-    /// optics and IMC filtering). Default: the shipped stand-ins (fixtures/requirements/).
-    #[arg(long)]
-    requirements: Option<PathBuf>,
     /// Print nothing while running (the summary still goes to stdout).
     #[arg(long, short)]
     quiet: bool,
@@ -63,6 +70,32 @@ fn read(path: &Path, what: &str) -> anyhow::Result<String> {
 
 /// Run `bpc commission`.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let done = run_until(args.run, args.requirements.as_deref(), Until::Accept)?;
+    Ok(done.exit_code())
+}
+
+/// A finished run: its directory and summary.
+pub struct Done {
+    /// The run directory.
+    pub dir: PathBuf,
+    /// How it ended; `None` after an error (already reported).
+    pub summary: Option<RunSummary>,
+}
+
+impl Done {
+    /// 0 pass (marginal included), 3 a verdict failed, 1 an error.
+    pub fn exit_code(&self) -> ExitCode {
+        match &self.summary {
+            None => ExitCode::from(EXIT_ERROR),
+            Some(s) if s.outcome == Outcome::Fail => ExitCode::from(EXIT_ACCEPTANCE_FAILED),
+            Some(_) => ExitCode::SUCCESS,
+        }
+    }
+}
+
+/// Run the commissioning flow on the embedded virtual bench up to `until`,
+/// write the run directory and its report, print the summary.
+pub fn run_until(args: RunArgs, requirements: Option<&Path>, until: Until) -> anyhow::Result<Done> {
     let wall = std::time::Instant::now();
     let (procedure_text, procedure) = match &args.procedure {
         Some(p) => {
@@ -84,7 +117,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Some(p) => CorrectorSet::load(p)?,
         None => CorrectorSet::default_set(),
     };
-    let (itf, curves_source) = match &args.requirements {
+    let (itf, curves_source) = match requirements {
         Some(dir) => (
             load_itf_dir(dir)?,
             format!("ITF-input curves of {}", dir.display()),
@@ -110,8 +143,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         correctors,
         curves: curves.to_vec(),
         curves_source,
+        until,
     };
-    let mut bar = Bar::new(3, args.quiet);
+    let steps = match until {
+        Until::Psd | Until::Actuators | Until::Sensing => 2,
+        Until::Loop => 2,
+        Until::Accept => 3,
+    };
+    let mut bar = Bar::new(steps, args.quiet);
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_time()
         .start_paused(true)
@@ -131,7 +170,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Err(e) => {
             eprintln!("error: {e:#}");
             eprintln!("what was measured so far is in {}", dir.display());
-            return Ok(ExitCode::from(EXIT_ERROR));
+            return Ok(Done { dir, summary: None });
         }
     };
     let doc = document::build(&run_dir)?;
@@ -147,9 +186,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         summary.verdicts.len(),
         wall.elapsed().as_secs_f64()
     );
-    Ok(match summary.outcome {
-        Outcome::Fail => ExitCode::from(EXIT_ACCEPTANCE_FAILED),
-        _ => ExitCode::SUCCESS,
+    Ok(Done {
+        dir,
+        summary: Some(summary),
     })
 }
 

@@ -1,8 +1,10 @@
 //! Subcommands of `bpc`, one module each.
 
 pub mod accept;
+pub mod calibrate;
 pub mod calibration;
 pub mod commission;
+pub mod loop_tf;
 pub mod progress;
 pub mod report;
 pub mod requirements;
@@ -28,6 +30,8 @@ pub enum Command {
     Accept(accept::Args),
     Report(report::Args),
     Calibration(calibration::Args),
+    Calibrate(calibrate::Args),
+    Loop(loop_tf::Args),
 }
 
 impl Command {
@@ -41,6 +45,8 @@ impl Command {
             Command::Accept(args) => accept::run(args),
             Command::Report(args) => report::run(args),
             Command::Calibration(args) => calibration::run(args),
+            Command::Calibrate(args) => calibrate::run(args),
+            Command::Loop(args) => loop_tf::run(args),
         }
     }
 }
