@@ -43,7 +43,7 @@ pub struct RunArgs {
     /// Directory under which the run directory `<timestamp>/` is created.
     #[arg(long, default_value = "runs")]
     out: PathBuf,
-    /// Write the run into exactly this directory instead of OUT/<timestamp>.
+    /// Write the run into exactly this directory instead of `OUT/<timestamp>`.
     #[arg(long)]
     run_dir: Option<PathBuf>,
     /// Procedure file (TOML). Default: the embedded fixtures/procedures/default.toml.
@@ -232,6 +232,59 @@ pub fn print_summary(verdicts: &[Verdict], stopped_early: Option<&str>) {
     }
     if let Some(why) = stopped_early {
         println!("stopped before acceptance: {why}");
+    }
+    print_highlights(verdicts);
+}
+
+/// The numbers a crew looks at first, per DOF, where the run measured them
+/// (µm and µrad for display only).
+fn print_highlights(verdicts: &[Verdict]) {
+    let find = |id: String| verdicts.iter().find(|v| v.id == id);
+    let dofs = ["x", "y", "theta_y", "theta_x"];
+    if !dofs
+        .iter()
+        .any(|d| find(format!("loop.tf.{d}.ugf")).is_some())
+    {
+        return;
+    }
+    println!();
+    println!(
+        "{:<8} {:>9} {:>8} {:>8} {:>24} {:>22} {:>16}",
+        "DOF", "UGF", "PM", "GM", "RMS < 10 Hz (budget)", "95 % ASD / requirement", "sensing noise"
+    );
+    for d in dofs {
+        let tilt = d.starts_with("theta");
+        let (scale, unit) = if tilt { (1e6, "µrad") } else { (1e6, "µm") };
+        let show = |id: String, f: &dyn Fn(&Verdict) -> String| find(id).map_or("-".to_string(), f);
+        let ugf = show(format!("loop.tf.{d}.ugf"), &|v| {
+            format!("{:.3} Hz", v.measured)
+        });
+        let pm = show(format!("loop.tf.{d}.phase_margin"), &|v| {
+            format!("{:.0}°", v.measured)
+        });
+        let gm = show(format!("loop.tf.{d}.gain_margin"), &|v| {
+            format!("{:.0} dB", v.measured)
+        });
+        let lf = show(format!("accept.lf.{d}"), &|v| {
+            let budget = match v.limit {
+                bpc_harness::verdict::Limit::Below { max } => max,
+                _ => f64::NAN,
+            };
+            format!("{:.3} {unit} ({:.2})", v.measured * scale, budget * scale)
+        });
+        let jitter = show(format!("accept.jitter.{d}"), &|v| {
+            format!(
+                "{:.2} at {} Hz",
+                v.measured,
+                v.worst_at
+                    .frequency_hz
+                    .map_or("-".into(), |f| format!("{f:.0}"))
+            )
+        });
+        let sensing = show(format!("accept.sensing.{d}"), &|v| {
+            format!("{:.2} prad/√Hz", v.measured * 1e12)
+        });
+        println!("{d:<8} {ugf:>9} {pm:>8} {gm:>8} {lf:>24} {jitter:>22} {sensing:>16}");
     }
 }
 
