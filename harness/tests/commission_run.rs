@@ -363,25 +363,36 @@ fn the_default_run_passes_and_its_directory_holds_what_was_measured() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-#[test]
-fn a_bench_with_loud_jitter_fails_acceptance_naming_the_dof_and_the_band() {
-    let dir = fresh("loud");
-    let bench = repo().join("fixtures/benches/virgo-lab-loud-jitter.toml");
+/// `bpc commission OPTION FIXTURE` into a fresh run directory: it must exit 3 (a verdict
+/// failed). Returns the directory, the summary and the verdicts.
+fn failing_run(name: &str, option: &str, fixture: &str) -> (PathBuf, String, Value) {
+    let dir = fresh(name);
+    let file = repo().join(fixture);
     let out = bpc(&[
         "commission",
-        "--bench",
-        bench.to_str().unwrap(),
+        option,
+        file.to_str().unwrap(),
         "--run-dir",
         dir.to_str().unwrap(),
     ]);
     let text = stdout(&out);
     println!("{text}");
     assert_eq!(out.status.code(), Some(3), "{text}");
+    let verdicts = json(&dir.join("verdicts.json"));
+    (dir, text, verdicts)
+}
+
+#[test]
+fn a_bench_with_loud_jitter_fails_acceptance_naming_the_dof_and_the_band() {
+    let (dir, text, verdicts) = failing_run(
+        "loud",
+        "--bench",
+        "fixtures/benches/virgo-lab-loud-jitter.toml",
+    );
     assert!(
         text.contains("FAIL     accept.jitter.theta_y.100-1000hz"),
         "{text}"
     );
-    let verdicts = json(&dir.join("verdicts.json"));
     let v = verdict(&verdicts, "accept.jitter.theta_y.100-1000hz");
     assert_eq!(v["outcome"], "fail");
     assert_eq!(v["worst_at"]["dof"], "theta_y");
@@ -399,20 +410,12 @@ fn a_bench_with_loud_jitter_fails_acceptance_naming_the_dof_and_the_band() {
 
 #[test]
 fn a_loop_with_too_much_gain_is_caught_open_and_the_run_stops_before_acceptance() {
-    let dir = fresh("unstable");
-    let correctors = repo().join("fixtures/servo/too-much-gain-correctors.toml");
-    let out = bpc(&[
-        "commission",
+    let (dir, text, verdicts) = failing_run(
+        "unstable",
         "--correctors",
-        correctors.to_str().unwrap(),
-        "--run-dir",
-        dir.to_str().unwrap(),
-    ]);
-    let text = stdout(&out);
-    println!("{text}");
-    assert_eq!(out.status.code(), Some(3), "{text}");
+        "fixtures/servo/too-much-gain-correctors.toml",
+    );
     assert!(text.contains("stopped before acceptance"), "{text}");
-    let verdicts = json(&dir.join("verdicts.json"));
     let v = verdict(&verdicts, "loop.check.theta_y.gain_margin");
     assert_eq!(v["outcome"], "fail");
     // Independent: the model's gain margin of the default corrector is 24 dB, and 25× is

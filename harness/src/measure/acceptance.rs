@@ -599,6 +599,35 @@ pub fn detection_band_jitter(
     Ok(Report { traces, verdicts })
 }
 
+/// The verdict `accept.sensing.<dof>`: the largest noise ASD over the plan's
+/// band against its limit, at the frequency where it occurs.
+fn sensing_verdict(
+    dof: Dof,
+    description: String,
+    plan: &SensingPlan,
+    marginal: f64,
+    asd: &[f64],
+    frequency_hz: &[f64],
+) -> Verdict {
+    let (w, i) = worst(asd, 0..asd.len()).unwrap_or((f64::NAN, 0));
+    Verdict::new(
+        format!("accept.sensing.{dof}"),
+        STEP,
+        description,
+        Limit::Below {
+            max: plan.limit_rad_per_rthz,
+        },
+        marginal,
+        w,
+        asd_unit(dof),
+        Location {
+            dof: Some(dof.name().to_string()),
+            frequency_hz: frequency_hz.get(i).copied(),
+            band_hz: Some((plan.low_hz, plan.high_hz)),
+        },
+    )
+}
+
 /// (c) Sensing noise from two sensors of the same tilts (see the module docs).
 ///
 /// `a` are the tilts `[θy, θx]` from the far-field quadrant, `b` the same tilts
@@ -643,26 +672,17 @@ pub fn sensing_noise(
             });
         }
         let asd: Vec<f64> = band.value.iter().map(|p| p.sqrt()).collect();
-        let (w, i) = worst(&asd, 0..asd.len()).unwrap_or((f64::NAN, 0));
         let cum = cumulative_rms(&band).map_err(spectra_err(&what))?;
-        verdicts.push(Verdict::new(
-            format!("accept.sensing.{dof}"),
-            STEP,
+        verdicts.push(sensing_verdict(
+            dof,
             format!(
                 "{dof}: incoherent residual FF vs PSD, ASD_FF·√(1−γ²), over {}–{} Hz (bounds the sum of both sensing noises)",
                 plan.low_hz, plan.high_hz
             ),
-            Limit::Below {
-                max: plan.limit_rad_per_rthz,
-            },
+            plan,
             marginal,
-            w,
-            asd_unit(dof),
-            Location {
-                dof: Some(dof.name().to_string()),
-                frequency_hz: Some(band.frequency_hz[i]),
-                band_hz: Some((plan.low_hz, plan.high_hz)),
-            },
+            &asd,
+            &band.frequency_hz,
         ));
         traces.push(Trace {
             label: "residual".to_string(),
@@ -783,25 +803,16 @@ pub fn quadrant_sensing_noise(
         let asd: Vec<f64> = band.value.iter().map(|p| p.sqrt()).collect();
         let cum = cumulative_rms(&band).map_err(spectra_err(what))?;
         if dof.is_tilt() {
-            let (w, i) = worst(&asd, 0..asd.len()).unwrap_or((f64::NAN, 0));
-            verdicts.push(Verdict::new(
-                format!("accept.sensing.{dof}"),
-                STEP,
+            verdicts.push(sensing_verdict(
+                dof,
                 format!(
                     "{dof}: sensing noise of the quadrants (split-quadrant residual through the control matrix) over {}–{} Hz",
                     plan.low_hz, plan.high_hz
                 ),
-                Limit::Below {
-                    max: plan.limit_rad_per_rthz,
-                },
+                plan,
                 marginal,
-                w,
-                asd_unit(dof),
-                Location {
-                    dof: Some(dof.name().to_string()),
-                    frequency_hz: Some(band.frequency_hz[i]),
-                    band_hz: Some((plan.low_hz, plan.high_hz)),
-                },
+                &asd,
+                &band.frequency_hz,
             ));
         }
         traces.push(Trace {
