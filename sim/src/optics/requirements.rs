@@ -6,7 +6,7 @@
 //! shaping-optics matrix and the IMC filtering factors `γ_h`, `γ_v`:
 //! `x_IMC = γ_h √((A' x_ITF)² + (B' θy_ITF)²)`,
 //! `θy_IMC = γ_h √((C' x_ITF)² + (D' θy_ITF)²)`, and the vertical pair with `γ_v`
-//! from the *vertical* ITF quantities `y_ITF`, `θx_ITF` (DESIGN erratum 8). The
+//! from the *vertical* ITF quantities `y_ITF`, `θx_ITF` (the paper's erratum E8 in ARCHITECTURE.md). The
 //! inverse is the true one: the paper's matrix has determinant 1.1156, not 1
 //! (erratum 6).
 //!
