@@ -110,13 +110,30 @@ pub struct Calibration {
     pub response: Vec<AxisResponse>,
 }
 
-/// RMS residuals of the calibration fits.
+/// RMS residuals of the calibration fits, and the points fitted.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, serde::Deserialize)]
 pub struct FitResiduals {
     /// PSD: normalised reading against stage position (normalised units).
     pub psd_normalised: f64,
     /// Piezo staircases: mirror tilt against voltage, rad, per axis.
     pub piezo_rad: [f64; 4],
+    /// The PSD fit: `(stage m, normalised)` points, slope, intercept.
+    #[serde(default)]
+    pub psd_fit: FitPoints,
+    /// The staircase fits: `(V, mirror tilt rad)` points, slope, intercept, per axis.
+    #[serde(default)]
+    pub piezo_fit: Vec<FitPoints>,
+}
+
+/// A straight-line fit and the points it was made of.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, serde::Deserialize)]
+pub struct FitPoints {
+    /// `(x, y)` points.
+    pub points: Vec<(f64, f64)>,
+    /// Slope of the fit.
+    pub slope: f64,
+    /// Intercept of the fit.
+    pub intercept: f64,
 }
 
 /// The measured 4×4 sensing matrix (rows NF_h, NF_v, FF_h, FF_v; columns x,
@@ -268,6 +285,11 @@ pub async fn calibrate(
     ));
     out.psd_m_per_unit = (psd_cal.m_per_unit, psd_cal.m_per_unit_sigma);
     out.residuals.psd_normalised = psd_cal.fit.residual_rms;
+    out.residuals.psd_fit = FitPoints {
+        points: psd_cal.points.clone(),
+        slope: psd_cal.fit.slope,
+        intercept: psd_cal.fit.intercept,
+    };
     out.parts.push("psd".into());
     if until == Until::Psd {
         rig.psd
@@ -383,6 +405,14 @@ pub async fn calibrate(
         .map_err(|e| CalibrationError::device("piezo calibration", "PSD board", e))?;
     out.piezo_rad_per_v = std::array::from_fn(|i| (piezo[i].gain_rad_per_v, piezo[i].gain_sigma));
     out.residuals.piezo_rad = std::array::from_fn(|i| piezo[i].fit.residual_rms);
+    out.residuals.piezo_fit = piezo
+        .iter()
+        .map(|p| FitPoints {
+            points: p.points.clone(),
+            slope: p.fit.slope,
+            intercept: p.fit.intercept,
+        })
+        .collect();
     out.hysteresis = hysteresis.clone();
     out.parts.push("actuators".into());
     if until == Until::Actuators {
@@ -1080,6 +1110,7 @@ async fn actuator_responses(
             residual_rms: cal.residuals.psd_normalised,
             points: 0,
         },
+        points: Vec::new(),
     };
     rig.psd
         .start()

@@ -9,7 +9,7 @@ use super::readout::{Boards, psd};
 use super::{CalibrationError, CalibrationGeometry};
 
 /// PSD calibration result.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct PsdCalibration {
     /// Metres of spot motion per normalised unit along x (half the effective
     /// active length).
@@ -18,6 +18,8 @@ pub struct PsdCalibration {
     pub m_per_unit_sigma: f64,
     /// The fit of normalised x against stage position.
     pub fit: LineFit,
+    /// The points fitted: `(stage position m, mean normalised x)`.
+    pub points: Vec<(f64, f64)>,
 }
 
 /// Plan of the PSD calibration.
@@ -94,11 +96,12 @@ pub async fn calibrate_psd<A: QuadrantAdc, S: TranslationStage>(
         m_per_unit,
         m_per_unit_sigma: fit.slope_sigma / (fit.slope * fit.slope),
         fit,
+        points,
     })
 }
 
 /// One piezo axis calibration result.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct PiezoCalibration {
     /// DAC axis, 0..=3 (Pzt1 X, Pzt1 Y, Pzt2 X, Pzt2 Y).
     pub axis: usize,
@@ -108,6 +111,8 @@ pub struct PiezoCalibration {
     pub gain_sigma: f64,
     /// The fit of mirror tilt against voltage.
     pub fit: LineFit,
+    /// The points fitted: `(V, mirror tilt rad)`.
+    pub points: Vec<(f64, f64)>,
 }
 
 /// Plan of a piezo-axis staircase.
@@ -180,6 +185,7 @@ pub async fn calibrate_piezo_axis<A: QuadrantAdc, B: CanBus>(
         gain_rad_per_v: fit.slope,
         gain_sigma: fit.slope_sigma,
         fit,
+        points,
     })
 }
 

@@ -263,7 +263,7 @@ pub async fn measure_sensing_matrix<A: QuadrantAdc, B: CanBus>(
         driving_v_per_dof: driving_v_per_dof(
             geometry,
             plan.pzt2_to_reference_m,
-            piezo.map(|p| p.gain_rad_per_v),
+            piezo.each_ref().map(|p| p.gain_rad_per_v),
         ),
         small_signal_gain_rad_per_v: tilt_per_v.map(|t| t.norm() * t.re.signum() / k),
         dof_amplitude,

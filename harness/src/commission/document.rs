@@ -17,7 +17,7 @@ use crate::run_dir::{RunDir, RunDirError};
 use crate::verdict::Verdict;
 
 use super::loop_step::LoopResults;
-use super::{AXES, AcceptanceResults, Calibration, DOFS, RunInfo};
+use super::{AXES, AcceptanceResults, Calibration, DOFS, FitPoints, RunInfo};
 
 #[derive(Deserialize)]
 struct VerdictsFile {
@@ -169,6 +169,31 @@ fn calibration_section(cal: &Calibration) -> Section {
             })
             .collect(),
     };
+    if !cal.residuals.psd_fit.points.is_empty() {
+        s.figures.push(fit_figure(
+            "fit-psd",
+            "PSD calibration: normalised reading against the stage position",
+            "stage position [m]",
+            "PSD x [normalised]",
+            &[("PSD", &cal.residuals.psd_fit)],
+        ));
+    }
+    if !cal.residuals.piezo_fit.is_empty() {
+        let fits: Vec<(&str, &FitPoints)> = cal
+            .residuals
+            .piezo_fit
+            .iter()
+            .enumerate()
+            .map(|(i, f)| (AXES[i], f))
+            .collect();
+        s.figures.push(fit_figure(
+            "fit-piezos",
+            "Piezo staircases: mirror tilt against voltage (seen by the PSD)",
+            "voltage [V]",
+            "mirror tilt [rad]",
+            &fits,
+        ));
+    }
     let signals = ["NF h", "NF v", "FF h", "FF v"];
     let m = &cal.matrix;
     s.paragraphs.push(format!(
@@ -302,6 +327,58 @@ fn calibration_section(cal: &Calibration) -> Section {
         ));
     }
     s
+}
+
+/// Points and fitted lines in one panel, the residuals (point − line) below.
+fn fit_figure(
+    id: &str,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    fits: &[(&str, &FitPoints)],
+) -> Figure {
+    let colors = [MEASURED, MODEL, TRUTH, OPEN];
+    let mut top = Panel::new(x_label, y_label);
+    let mut bottom = Panel::new(
+        x_label,
+        format!(
+            "residual [{}]",
+            y_label
+                .rsplit('[')
+                .next()
+                .unwrap_or("]")
+                .trim_end_matches(']')
+        ),
+    );
+    for ((name, f), c) in fits.iter().zip(colors.iter().cycle()) {
+        let line = |x: f64| f.intercept + f.slope * x;
+        top.series
+            .push(Series::points(format!("{name} measured"), f.points.clone()).with_color(*c));
+        let (lo, hi) = f
+            .points
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                (a.min(p.0), b.max(p.0))
+            });
+        top.series.push(
+            Series::line(format!("{name} fit"), vec![(lo, line(lo)), (hi, line(hi))])
+                .with_color(*c),
+        );
+        bottom.series.push(
+            Series::points(
+                format!("{name} residual"),
+                f.points.iter().map(|&(x, y)| (x, y - line(x))).collect(),
+            )
+            .with_color(*c),
+        );
+    }
+    bottom.markers.push(Marker::hline("0", 0.0));
+    Figure {
+        id: id.into(),
+        title: title.into(),
+        panels: vec![top, bottom],
+        size: None,
+    }
 }
 
 fn bode(tf: &LoopTf, design_ugf_hz: f64, what: &str, id: &str) -> Figure {
