@@ -18,7 +18,10 @@
 //!   the last ending in a space (`1=12.5 \n2=-3\n`);
 //! - booleans are `0`/`1`; numbers are printed as decimal or exponent
 //!   floating point (`12.5000000`, `+1.25e+01`), both accepted here;
-//! - set commands get no reply: the host follows them with `ERR?`.
+//! - set commands get no reply: the host follows them with `ERR?`;
+//! - replies are cp1252 text (`PUN?` answers `1=µrad` with `µ` as byte 0xB5);
+//!   the device side encodes them so, and the framer decodes them
+//!   ([`CodePage::Cp1252Symbols`]).
 //!
 //! Invariants: encoding never emits a non-finite number, an empty or
 //! whitespace-bearing axis id, or a bare mnemonic where arguments are required
@@ -30,6 +33,7 @@ use std::str::FromStr;
 
 use crate::device::Identity;
 use crate::gcs::error::{GcsError, GcsErrorCode};
+use crate::serial::line::CodePage;
 
 /// A GCS axis or channel identifier (`1`, `2`, `A`, `B`, ...): 1 to 16 ASCII
 /// letters, digits or `_`.
@@ -107,6 +111,21 @@ impl GcsValue for bool {
             "0" => Some(false),
             _ => None,
         }
+    }
+}
+
+impl GcsValue for String {
+    fn to_wire(&self) -> Result<String, String> {
+        let ok = !self.is_empty() && !self.chars().any(|c| c.is_whitespace() || c == '=');
+        if ok {
+            Ok(self.clone())
+        } else {
+            Err(format!("{self:?} must be one word without '='"))
+        }
+    }
+    fn from_wire(text: &str) -> Option<Self> {
+        let text = text.trim();
+        (!text.is_empty()).then(|| text.to_owned())
     }
 }
 
@@ -283,7 +302,7 @@ fn parse_pairs<V: GcsValue>(
 fn encode_reply_lines<I: IntoIterator<Item = String>>(lines: I, out: &mut Vec<u8>) {
     let lines: Vec<String> = lines.into_iter().collect();
     for (i, l) in lines.iter().enumerate() {
-        out.extend_from_slice(l.as_bytes());
+        out.extend_from_slice(&CodePage::Cp1252Symbols.encode(l));
         if i + 1 < lines.len() {
             out.push(b' ');
         }
@@ -428,6 +447,92 @@ axis_query!(
     /// `TMX? [{<AxisID>}]`: upper travel limit per axis.
     TmxQuery, "TMX?", f64
 );
+axis_query!(
+    /// `PUN? [{<AxisID>}]`: position unit per axis, as the controller prints
+    /// it (`µrad`, `MRAD`, `µm`; see [`angle_units_per_rad`]).
+    PunQuery, "PUN?", String
+);
+axis_query!(
+    /// `ATZ? [{<AxisID>}]`: whether the last `ATZ` of an axis completed
+    /// successfully (0 while it runs, or if it never ran or failed).
+    AtzQuery, "ATZ?", bool
+);
+axis_query!(
+    /// `ONL? [{<OutputChannelID>}]`: whether a piezo channel is in ONLINE mode
+    /// (the interface is its control source). E-517/E-616 only.
+    OnlQuery, "ONL?", bool
+);
+set_command!(
+    /// `ONL {<OutputChannelID> <Mode>}`: set ONLINE (1, control by the
+    /// interface) or OFFLINE (0, control by the front panel / analog input).
+    /// E-517/E-616 only.
+    Onl, "ONL", bool, allow_empty = false
+);
+
+/// Radians → position units for a unit text `PUN?` printed, case-insensitive:
+/// `rad`, `mrad`, `µrad`/`urad`, `nrad`, `deg`/`°`. `None` for a unit that is
+/// not an angle (`µm`, `mm`, `V`, ...).
+pub fn angle_units_per_rad(unit: &str) -> Option<f64> {
+    let u = unit.trim().to_lowercase();
+    match u.as_str() {
+        "rad" => Some(1.0),
+        "mrad" => Some(1e3),
+        "µrad" | "urad" | "\u{3bc}rad" => Some(1e6),
+        "nrad" => Some(1e9),
+        "deg" | "°" => Some(180.0 / std::f64::consts::PI),
+        _ => None,
+    }
+}
+
+/// `HLP?`: the controller's command list, one line per command after a
+/// header line and before a closing line (PI prints `<mnemonic> <arguments>
+/// <description>`; the descriptions may hold cp1252 symbols such as `µ`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Hlp;
+
+impl Hlp {
+    /// The mnemonics a `HLP?` reply lists, upper case: the first word of each
+    /// line between the header and the closing line (as PI's own library reads
+    /// it). A reply of one or two lines has no command lines.
+    pub fn mnemonics(lines: &[String]) -> Vec<String> {
+        if lines.len() < 3 {
+            return Vec::new();
+        }
+        lines[1..lines.len() - 1]
+            .iter()
+            .filter_map(|l| l.split_whitespace().next())
+            .map(str::to_uppercase)
+            .collect()
+    }
+}
+
+impl Command for Hlp {
+    const MNEMONIC: &'static str = "HLP?";
+    fn encode(&self, out: &mut Vec<u8>) -> Result<(), GcsError> {
+        out.extend_from_slice(b"HLP?\n");
+        Ok(())
+    }
+    fn decode(line: &str) -> Result<Self, GcsError> {
+        if request_args(Self::MNEMONIC, line)?.is_empty() {
+            Ok(Hlp)
+        } else {
+            Err(bad_request(line, "HLP? takes no arguments"))
+        }
+    }
+}
+
+impl Query for Hlp {
+    type Response = Vec<String>;
+    fn parse_response(&self, lines: &[String]) -> Result<Vec<String>, GcsError> {
+        if lines.is_empty() {
+            return Err(protocol(self.line(), lines, "empty reply"));
+        }
+        Ok(lines.to_vec())
+    }
+    fn encode_response(lines: &Vec<String>, out: &mut Vec<u8>) {
+        encode_reply_lines(lines.iter().cloned(), out);
+    }
+}
 
 /// `*IDN?`: identification string, `<vendor>, <model>, <serial>, <firmware>`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -474,7 +579,7 @@ impl Query for Idn {
             "{}, {}, {}, {}\n",
             id.vendor, id.model, id.serial, id.firmware
         );
-        out.extend_from_slice(line.as_bytes());
+        out.extend_from_slice(&CodePage::Cp1252Symbols.encode(&line));
     }
 }
 
@@ -615,6 +720,42 @@ mod tests {
         assert_eq!(enc(&Sai { all: false }), b"SAI?\n");
         assert_eq!(enc(&Sai { all: true }), b"SAI? ALL\n");
         assert_eq!(enc(&ErrQuery), b"ERR?\n");
+        assert_eq!(enc(&PunQuery::one(ax("1"))), b"PUN? 1\n");
+        assert_eq!(enc(&AtzQuery::one(ax("2"))), b"ATZ? 2\n");
+        assert_eq!(
+            enc(&Onl {
+                values: vec![(ax("1"), true), (ax("2"), true)]
+            }),
+            b"ONL 1 1 2 1\n"
+        );
+        assert_eq!(enc(&OnlQuery { axes: vec![] }), b"ONL?\n");
+        assert_eq!(enc(&Hlp), b"HLP?\n");
+    }
+
+    #[test]
+    fn units_help_and_cp1252_replies() {
+        let r = PunQuery {
+            axes: vec![ax("1"), ax("2")],
+        }
+        .parse_response(&lines(&["1=µrad", "2=MRAD"]))
+        .unwrap();
+        assert_eq!(r[0].1, "µrad");
+        assert_eq!(angle_units_per_rad(&r[0].1), Some(1e6));
+        assert_eq!(angle_units_per_rad(&r[1].1), Some(1e3));
+        assert_eq!(angle_units_per_rad("µm"), None);
+        let mut wire = Vec::new();
+        PunQuery::encode_response(&vec![(ax("1"), "µrad".to_owned())], &mut wire);
+        assert_eq!(wire, b"1=\xb5rad\n");
+        let help = lines(&[
+            "The following commands are available:",
+            "#7 Request Controller Ready Status",
+            "ONL {<Chan> <Mode>} Set Control Mode",
+            "pun? [{<AxisID>}] Get Position Unit (µrad)",
+            "end of help",
+        ]);
+        assert_eq!(Hlp::mnemonics(&help), vec!["#7", "ONL", "PUN?"]);
+        assert!(Hlp::mnemonics(&help[..2]).is_empty());
+        assert_eq!(Hlp.parse_response(&help).unwrap(), help);
     }
 
     #[test]
@@ -760,6 +901,10 @@ mod tests {
             set(VolQuery { axes: ids.clone() })?;
             set(TmnQuery { axes: ids.clone() })?;
             set(TmxQuery { axes: ids.clone() })?;
+            set(PunQuery { axes: ids.clone() })?;
+            set(AtzQuery { axes: ids.clone() })?;
+            set(OnlQuery { axes: ids.clone() })?;
+            set(Hlp)?;
             set(Sai { all: ids.is_empty() })?;
             set(Idn)?;
             set(ErrQuery)?;

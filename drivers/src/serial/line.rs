@@ -18,12 +18,78 @@
 //!   (`line_rejected: true`), because deleting a corrupted byte from the middle
 //!   of a number would produce a plausible wrong value.
 //! - Lines before and after a bad line are delivered untouched.
+//! - Text is ASCII, except that a splitter made with
+//!   [`LineSplitter::with_code_page`] also accepts the few bytes of its
+//!   [`CodePage`] (PI controllers print `µ` and `°` in cp1252) and decodes
+//!   them to their characters; every other byte at or above 0x80 stays garbage.
+
+/// Bytes above ASCII a protocol prints as text, and the characters they stand for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CodePage {
+    /// Printable ASCII only (0x20..=0x7E and tab).
+    #[default]
+    Ascii,
+    /// ASCII plus the cp1252 (Windows-1252) symbols PI controllers print in
+    /// units and help texts: `©` 0xA9, `®` 0xAE, `°` 0xB0, `±` 0xB1, `²` 0xB2,
+    /// `³` 0xB3, `µ` 0xB5, `·` 0xB7. Other bytes of cp1252's upper half are not
+    /// accepted: on a serial line they are far more often noise (0xFF, 0xFE)
+    /// than text.
+    Cp1252Symbols,
+}
+
+/// The cp1252 symbols [`CodePage::Cp1252Symbols`] accepts.
+const CP1252_SYMBOLS: [(u8, char); 8] = [
+    (0xA9, '©'),
+    (0xAE, '®'),
+    (0xB0, '°'),
+    (0xB1, '±'),
+    (0xB2, '²'),
+    (0xB3, '³'),
+    (0xB5, 'µ'),
+    (0xB7, '·'),
+];
+
+impl CodePage {
+    /// The character a byte stands for, or `None` when it is not text.
+    pub fn decode_byte(self, b: u8) -> Option<char> {
+        if (0x20..=0x7e).contains(&b) || b == b'\t' {
+            return Some(char::from(b));
+        }
+        match self {
+            CodePage::Ascii => None,
+            CodePage::Cp1252Symbols => CP1252_SYMBOLS
+                .iter()
+                .find(|(byte, _)| *byte == b)
+                .map(|(_, c)| *c),
+        }
+    }
+
+    /// Encode text for the wire: characters the code page has become their
+    /// byte, anything else becomes `?` (as a Windows code page conversion does).
+    pub fn encode(self, text: &str) -> Vec<u8> {
+        text.chars()
+            .map(|c| {
+                if c.is_ascii() {
+                    return c as u8;
+                }
+                match self {
+                    CodePage::Ascii => b'?',
+                    CodePage::Cp1252Symbols => CP1252_SYMBOLS
+                        .iter()
+                        .find(|(_, ch)| *ch == c)
+                        .map_or(b'?', |(b, _)| *b),
+                }
+            })
+            .collect()
+    }
+}
 
 /// What the splitter found next.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum LineEvent {
-    /// One complete line of printable ASCII (0x20..=0x7E and tab), without its
-    /// LF and without CRs; trailing spaces are kept (GCS uses them).
+    /// One complete line of printable text (ASCII 0x20..=0x7E and tab, plus
+    /// the splitter's [`CodePage`] symbols), without its LF and without CRs;
+    /// trailing spaces are kept (GCS uses them).
     Line(String),
     /// Non-printable bytes were found and dropped.
     Garbage {
@@ -56,16 +122,23 @@ pub struct LineSplitter {
     skipping: Option<(usize, bool)>,
     /// A cleaned line waiting behind the Garbage event that announced its noise.
     pending: Option<String>,
+    code_page: CodePage,
 }
 
 impl LineSplitter {
     /// A splitter that rejects lines longer than `max_line` bytes (at least 1).
     pub fn new(max_line: usize) -> Self {
+        Self::with_code_page(max_line, CodePage::Ascii)
+    }
+
+    /// A splitter that also accepts the text bytes of `code_page`.
+    pub fn with_code_page(max_line: usize, code_page: CodePage) -> Self {
         Self {
             buf: Vec::new(),
             max_line: max_line.max(1),
             skipping: None,
             pending: None,
+            code_page,
         }
     }
 
@@ -126,11 +199,11 @@ impl LineSplitter {
                 ends_with_space: last_is_space(&raw).unwrap_or(false),
             });
         }
-        Some(Self::clean(raw, &mut self.pending))
+        Some(Self::clean(raw, self.code_page, &mut self.pending))
     }
 
-    fn clean(raw: Vec<u8>, pending: &mut Option<String>) -> LineEvent {
-        let printable = |b: u8| (0x20..=0x7e).contains(&b) || b == b'\t';
+    fn clean(raw: Vec<u8>, code_page: CodePage, pending: &mut Option<String>) -> LineEvent {
+        let printable = |b: u8| code_page.decode_byte(b).is_some();
         let bytes: Vec<u8> = raw.into_iter().filter(|&b| b != b'\r').collect();
         let start = bytes
             .iter()
@@ -144,8 +217,10 @@ impl LineSplitter {
                 ends_with_space: bytes.last() == Some(&b' '),
             };
         }
-        // All bytes of `text` are ASCII, so this conversion cannot fail.
-        let line = String::from_utf8_lossy(text).into_owned();
+        let line: String = text
+            .iter()
+            .filter_map(|&b| code_page.decode_byte(b))
+            .collect();
         if start > 0 {
             if !line.is_empty() {
                 *pending = Some(line);
@@ -212,6 +287,37 @@ mod tests {
                 },
                 LineEvent::Line("R".into()),
             ]
+        );
+    }
+
+    #[test]
+    fn cp1252_symbols_are_text_only_where_asked_for() {
+        let mut s = LineSplitter::with_code_page(64, CodePage::Cp1252Symbols);
+        s.push(b"1=\xb5rad\n\xb0C\n1=1\xff2\n");
+        assert_eq!(
+            events(&mut s),
+            vec![
+                LineEvent::Line("1=µrad".into()),
+                LineEvent::Line("°C".into()),
+                LineEvent::Garbage {
+                    dropped: 5,
+                    line_rejected: true,
+                    ends_with_space: false
+                },
+            ]
+        );
+        let mut ascii = LineSplitter::new(64);
+        ascii.push(b"1=\xb5rad\n");
+        assert!(matches!(
+            events(&mut ascii)[..],
+            [LineEvent::Garbage {
+                line_rejected: true,
+                ..
+            }]
+        ));
+        assert_eq!(
+            CodePage::Cp1252Symbols.encode("1=µrad ±€"),
+            b"1=\xb5rad \xb1?"
         );
     }
 
