@@ -5,9 +5,12 @@
 //! one request per LF-terminated line, set commands without a reply, queries
 //! answered with `<id>=<value>` lines, and errors latched for `ERR?`.
 //!
-//! State per axis (two axes, ids configurable, `1` and `2` by default): servo
+//! State per axis (two mirror axes, ids configurable, `1` and `2` by default,
+//! plus [`GcsControllerConfig::extra_axes`] that `SAI?` lists but nothing
+//! drives, as a 3-channel E-727 lists 3): servo
 //! on/off, closed-loop target (`MOV`, in the controller's unit, µrad by default:
-//! [`GcsControllerConfig::units_per_rad`]), open-loop value (`SVA`, volts),
+//! [`GcsControllerConfig::units_per_rad`], printed by `PUN?` as
+//! [`GcsControllerConfig::unit`]), open-loop value (`SVA`, volts),
 //! measured position (the mirror tilt handed to [`GcsController::after_sample`]
 //! minus the sensor zero, plus optional sensor noise), output voltage, travel
 //! limits `TMN`/`TMX`, voltage limits, on-target flag (within a settle band for a
@@ -16,7 +19,8 @@
 //! Behaviour, as seen through `ERR?`:
 //! - `MOV`/`MVR` with the servo off → 5; target outside `TMN..TMX` → 7;
 //! - `SVA` with the servo on → 79; outside the voltage range → 302;
-//! - an axis (or channel) id the controller does not have → 15;
+//! - an axis (or channel) id the controller does not have → 15 (an extra axis
+//!   is listed by `SAI?` only; any other command naming it gets 15 too);
 //! - an unknown mnemonic, or a line with a non-printable byte inside → 2;
 //!   a line over [`MAX_REQUEST_LINE`] bytes → 3;
 //! - a known mnemonic with bad arguments → 1;
@@ -35,12 +39,29 @@
 //! sensor zero so that the reading at the low voltage equals the nominal tilt
 //! there (`gain · (low − zero_v)`), and hands the axis back (servo state
 //! unchanged). Commands given meanwhile update the state and act afterwards.
+//! `ATZ?` answers 0 from the `ATZ` until it completes, then 1 (0 before any
+//! `ATZ`).
 //!
 //! `ONT?` is 0 while the servo is off.
 //!
+//! Online mode ([`GcsControllerConfig::online`]): a controller with `ONL`
+//! (E-517, E-616) may power up OFFLINE; then every command is accepted as
+//! usual but the interface is not the control source, so the outputs stay
+//! where they are until `ONL <chan> 1`. Controllers without it (E-727) answer
+//! `ONL`/`ONL?` like any unknown command (silence, error 2).
+//!
+//! `HLP?` lists the commands the controller has (a header line, one line per
+//! command, a closing line), and `PUN?` the unit; both are sent in cp1252
+//! (`µ` is the byte 0xB5), as PI controllers do.
+//!
+//! Presets: [`GcsControllerConfig::for_mirror`] (the virtual bench's default,
+//! µrad, two axes, always online), [`GcsControllerConfig::e727_s335`] (a real
+//! E-727 with an S-335: mrad, one-sided travel, 3 axes, a minute-long `ATZ`)
+//! and [`GcsControllerConfig::e517`] (axes `A`/`B`, starting OFFLINE).
+//!
 //! Fault injection ([`GcsFaults`]): stop answering (input swallowed, nothing
-//! executed), the next N commands fail with a given code, junk bytes before
-//! every reply.
+//! executed), the next N commands fail with a given code, the next answered
+//! query latches a code, junk bytes before every reply.
 
 pub mod servo;
 
@@ -48,8 +69,8 @@ use std::time::Duration;
 
 use bpc_drivers::device::Identity;
 use bpc_drivers::gcs::command::{
-    Atz, Command, ErrQuery, Idn, Mov, MovQuery, Mvr, OntQuery, PosQuery, Query, Sai, Sva, SvaQuery,
-    Svo, SvoQuery, TmnQuery, TmxQuery, VolQuery,
+    Atz, AtzQuery, Command, ErrQuery, Hlp, Idn, Mov, MovQuery, Mvr, Onl, OnlQuery, OntQuery,
+    PosQuery, PunQuery, Query, Sai, Sva, SvaQuery, Svo, SvoQuery, TmnQuery, TmxQuery, VolQuery,
 };
 use bpc_drivers::gcs::{AxisId, GcsErrorCode};
 use bpc_drivers::serial::line::{LineEvent, LineSplitter};
@@ -140,6 +161,19 @@ pub struct GcsControllerConfig {
     pub auto_zero_time_s: f64,
     /// Error latch policy.
     pub error_latch: ErrorLatch,
+    /// What `PUN?` prints for every axis (must match `units_per_rad`).
+    pub unit: String,
+    /// Further axis ids `SAI?` lists, with nothing behind them.
+    pub extra_axes: Vec<AxisId>,
+    /// Online mode, for controllers that have `ONL`; `None`: no `ONL` command.
+    pub online: Option<OnlineMode>,
+}
+
+/// How a controller with `ONL` starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OnlineMode {
+    /// Whether the channels are ONLINE at power-up (E-517: no).
+    pub starts_online: bool,
 }
 
 impl GcsControllerConfig {
@@ -169,7 +203,95 @@ impl GcsControllerConfig {
             noise_seed: 1,
             auto_zero_time_s: 0.05,
             error_latch: ErrorLatch::First,
+            unit: "µrad".into(),
+            extra_axes: Vec::new(),
+            online: None,
         }
+    }
+
+    /// A real E-727 with an S-335 tip/tilt platform, as it comes configured:
+    /// positions in mrad, travel `TMN`/`TMX` = −1.5/36.5 mrad on both axes
+    /// (one-sided around 17.5 mrad), 3 axes listed by `SAI?` (`1`, `2`, `3`),
+    /// no `ONL`, and an `ATZ` that takes a minute. The mirror axes drive `x`
+    /// and `y` of the plant as [`for_mirror`](Self::for_mirror) does.
+    pub fn e727_s335(x: &PiezoAxisSpec, y: &PiezoAxisSpec, sample_rate_hz: f64) -> Self {
+        let mut cfg = Self::for_mirror(x, y, sample_rate_hz);
+        cfg.units_per_rad = 1e3;
+        cfg.unit = "mrad".into();
+        cfg.settle_band_units = 1e-4;
+        for a in &mut cfg.axes {
+            a.travel_units = (-1.5, 36.5);
+        }
+        cfg.extra_axes = vec![AxisId::new("3").expect("literal axis id is valid")];
+        cfg.auto_zero_time_s = 60.0;
+        cfg
+    }
+
+    /// An E-517 driving the mirror: axes `A`/`B` on output channels `1`/`2`,
+    /// µrad, and OFFLINE at power-up (`ONL 1 1 2 1` makes the interface the
+    /// control source).
+    pub fn e517(x: &PiezoAxisSpec, y: &PiezoAxisSpec, sample_rate_hz: f64) -> Self {
+        let id = |s: &str| AxisId::new(s).expect("literal axis id is valid");
+        let mut cfg = Self::for_mirror(x, y, sample_rate_hz);
+        cfg.identity.model = "E-517".into();
+        for (a, (axis, chan)) in cfg.axes.iter_mut().zip([("A", "1"), ("B", "2")]) {
+            a.id = id(axis);
+            a.channel = id(chan);
+        }
+        cfg.extra_axes = vec![id("C")];
+        cfg.online = Some(OnlineMode {
+            starts_online: false,
+        });
+        cfg
+    }
+
+    /// The `HLP?` reply: header, one line per command this controller has,
+    /// closing line.
+    pub fn help_lines(&self) -> Vec<String> {
+        let mut lines = vec!["The following commands are available:".to_owned()];
+        let cmds: &[(&str, &str)] = &[
+            ("*IDN?", "Get Device Identification"),
+            (
+                "ATZ [{<AxisID> <LowVoltage>}]",
+                "Set Automatic Zero Point Calibration",
+            ),
+            (
+                "ATZ? [{<AxisID>}]",
+                "Get State Of Automatic Zero Point Calibration",
+            ),
+            ("ERR?", "Get Error Number"),
+            ("HLP?", "Get List Of Available Commands"),
+            ("MOV {<AxisID> <Position>}", "Set Target Position"),
+            ("MOV? [{<AxisID>}]", "Get Target Position"),
+            (
+                "MVR {<AxisID> <Distance>}",
+                "Set Target Relative To Current Position",
+            ),
+            ("ONT? [{<AxisID>}]", "Get On Target State"),
+            ("POS? [{<AxisID>}]", "Get Real Position"),
+            ("PUN? [{<AxisID>}]", "Get Position Unit (e.g. µm, µrad)"),
+            ("SAI? [ALL]", "Get List Of Current Axis Identifiers"),
+            ("SVA {<AxisID> <Amplitude>}", "Set Open-Loop Axis Value"),
+            ("SVA? [{<AxisID>}]", "Get Open-Loop Axis Value"),
+            ("SVO {<AxisID> <ServoState>}", "Set Servo Mode"),
+            ("SVO? [{<AxisID>}]", "Get Servo Mode"),
+            ("TMN? [{<AxisID>}]", "Get Minimum Commandable Position"),
+            ("TMX? [{<AxisID>}]", "Get Maximum Commandable Position"),
+            (
+                "VOL? [{<OutputChannelID>}]",
+                "Get Voltage Of Output Signal Channel",
+            ),
+        ];
+        for (syntax, what) in cmds {
+            lines.push(format!("{syntax} {what}"));
+        }
+        if self.online.is_some() {
+            lines
+                .push("ONL {<OutputChannelID> <Mode>} Set Control Mode (ONLINE or OFFLINE)".into());
+            lines.push("ONL? [{<OutputChannelID>}] Get Control Mode".into());
+        }
+        lines.push("end of help".into());
+        lines
     }
 
     /// Check the numbers make sense.
@@ -206,6 +328,17 @@ impl GcsControllerConfig {
         if self.axes[0].id == self.axes[1].id || self.axes[0].channel == self.axes[1].channel {
             return bad("the two axes need distinct axis ids and channel ids".into());
         }
+        if self
+            .extra_axes
+            .iter()
+            .enumerate()
+            .any(|(i, e)| self.axes.iter().any(|a| a.id == *e) || self.extra_axes[..i].contains(e))
+        {
+            return bad("extra axes need ids distinct from each other and the mirror axes".into());
+        }
+        if self.unit.is_empty() || self.unit.chars().any(|c| c.is_whitespace() || c == '=') {
+            return bad(format!("unit {:?} must be one word without '='", self.unit));
+        }
         for a in &self.axes {
             let axis_ok = a.nominal_gain_rad_per_v.is_finite()
                 && a.nominal_gain_rad_per_v != 0.0
@@ -241,6 +374,9 @@ pub struct GcsFaults {
     pub fail_next: Option<(GcsErrorCode, u32)>,
     /// Junk emitted before every reply.
     pub garbage: Option<Vec<u8>>,
+    /// The next query that is answered also latches this code (a controller
+    /// that answers but flags a problem; the host must blame that query).
+    pub latch_after_next_reply: Option<GcsErrorCode>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -262,6 +398,8 @@ struct AxisState {
     sensor_offset_rad: f64,
     in_band_samples: u32,
     auto_zero: Option<AutoZero>,
+    auto_zero_done: bool,
+    online: bool,
     servo: Servo,
 }
 
@@ -297,6 +435,8 @@ impl GcsController {
                 sensor_offset_rad: a.sensor_offset_rad,
                 in_band_samples: 0,
                 auto_zero: None,
+                auto_zero_done: false,
+                online: config.online.is_none_or(|m| m.starts_online),
                 servo: Servo::new(config.servo, dt_s, a.notch_hz),
             }
         });
@@ -377,6 +517,10 @@ impl GcsController {
         let units_per_rad = self.config.units_per_rad;
         for (axis, cfg) in self.axes.iter_mut().zip(&self.config.axes) {
             let (v_min, v_max) = cfg.voltage_range_v;
+            if !axis.online {
+                // OFFLINE: the interface is not the control source; hold.
+                continue;
+            }
             axis.output_v = if let Some(az) = &axis.auto_zero {
                 az.low_v
             } else if axis.servo_on {
@@ -421,6 +565,7 @@ impl GcsController {
                         mean - cfg.nominal_gain_rad_per_v * (az.low_v - cfg.zero_v);
                     axis.measured_rad = raw_rad - axis.sensor_offset_rad;
                     axis.auto_zero = None;
+                    axis.auto_zero_done = true;
                     if axis.servo_on {
                         axis.servo.reset(
                             axis.measured_rad,
@@ -483,8 +628,21 @@ impl GcsController {
             self.latch(code);
             return;
         }
+        let replied = out.len();
         let result = match mnemonic {
             Idn::MNEMONIC => self.idn(text, out),
+            Hlp::MNEMONIC => self.hlp(text, out),
+            PunQuery::MNEMONIC => {
+                let unit = self.config.unit.clone();
+                self.axis_query::<PunQuery, String>(text, out, false, |_, _| unit.clone())
+            }
+            AtzQuery::MNEMONIC => self.axis_query::<AtzQuery, bool>(text, out, false, |s, i| {
+                s.axes[i].auto_zero_done && s.axes[i].auto_zero.is_none()
+            }),
+            Onl::MNEMONIC if self.config.online.is_some() => self.onl(text),
+            OnlQuery::MNEMONIC if self.config.online.is_some() => {
+                self.axis_query::<OnlQuery, bool>(text, out, true, |s, i| s.axes[i].online)
+            }
             Sai::MNEMONIC => self.sai(text, out),
             Svo::MNEMONIC => self.svo(text),
             Mov::MNEMONIC => self.mov(text),
@@ -520,6 +678,10 @@ impl GcsController {
         };
         if let Err(code) = result {
             self.latch(code);
+        } else if out.len() > replied
+            && let Some(code) = self.faults.latch_after_next_reply.take()
+        {
+            self.latch(code);
         }
     }
 
@@ -538,9 +700,34 @@ impl GcsController {
         Ok(())
     }
 
+    fn hlp(&self, text: &str, out: &mut Vec<u8>) -> Result<(), Refusal> {
+        Hlp::decode(text).map_err(|_| GcsErrorCode::ParameterSyntax)?;
+        let lines = self.config.help_lines();
+        self.reply(out, |o| Hlp::encode_response(&lines, o));
+        Ok(())
+    }
+
+    fn onl(&mut self, text: &str) -> Result<(), Refusal> {
+        let cmd = Onl::decode(text).map_err(|_| GcsErrorCode::ParameterSyntax)?;
+        let mut plan = Vec::new();
+        for (id, on) in &cmd.values {
+            plan.push((self.index(id, true)?, *on));
+        }
+        for (i, on) in plan {
+            self.axes[i].online = on;
+        }
+        Ok(())
+    }
+
     fn sai(&self, text: &str, out: &mut Vec<u8>) -> Result<(), Refusal> {
         Sai::decode(text).map_err(|_| GcsErrorCode::ParameterSyntax)?;
-        let ids: Vec<AxisId> = self.config.axes.iter().map(|a| a.id.clone()).collect();
+        let ids: Vec<AxisId> = self
+            .config
+            .axes
+            .iter()
+            .map(|a| a.id.clone())
+            .chain(self.config.extra_axes.iter().cloned())
+            .collect();
         self.reply(out, |o| Sai::encode_response(&ids, o));
         Ok(())
     }
@@ -692,6 +879,7 @@ impl GcsController {
                 sum_rad: 0.0,
                 count: 0,
             });
+            self.axes[i].auto_zero_done = false;
             self.axes[i].in_band_samples = 0;
         }
         Ok(())
@@ -715,7 +903,8 @@ macro_rules! axis_list {
 }
 
 axis_list!(
-    SvoQuery, MovQuery, PosQuery, OntQuery, SvaQuery, VolQuery, TmnQuery, TmxQuery
+    SvoQuery, MovQuery, PosQuery, OntQuery, SvaQuery, VolQuery, TmnQuery, TmxQuery, PunQuery,
+    AtzQuery, OnlQuery
 );
 
 #[cfg(test)]

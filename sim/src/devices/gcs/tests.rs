@@ -3,6 +3,7 @@
 use super::*;
 use crate::bench::Bench;
 use crate::plant::Plant;
+use crate::plant::piezo::PiezoAxisSpec;
 
 /// The controller on mirror `m` (0: Pzt1, 1: Pzt2) of the virgo-lab plant.
 pub(super) fn rig(m: usize, seed: u64) -> (GcsController, Plant) {
@@ -226,6 +227,114 @@ fn sensor_noise_is_seeded() {
     assert_eq!(reading(7), reading(7));
     assert_ne!(reading(7), reading(8));
     assert!(reading(7)[0].abs() < 0.1);
+}
+
+/// The real-device presets on mirror 0 of the virgo-lab plant.
+fn real_rig(
+    preset: fn(&PiezoAxisSpec, &PiezoAxisSpec, f64) -> GcsControllerConfig,
+    edit: impl FnOnce(&mut GcsControllerConfig),
+) -> (GcsController, Plant) {
+    let plant = Plant::new(&Bench::virgo_lab(), 1).unwrap();
+    let c = plant.config();
+    let mut cfg = preset(&c.pzt1.x, &c.pzt1.y, c.rate_hz);
+    edit(&mut cfg);
+    (GcsController::new(cfg).unwrap(), plant)
+}
+
+fn send_bytes(ctrl: &mut GcsController, line: &str) -> Vec<u8> {
+    ctrl.receive(format!("{line}\n").as_bytes(), Duration::ZERO)
+}
+
+#[test]
+fn e727_preset_lists_three_axes_and_answers_units_and_help_in_cp1252() {
+    let (mut ctrl, _) = real_rig(GcsControllerConfig::e727_s335, |_| {});
+    assert_eq!(send(&mut ctrl, "SAI?"), "1 \n2 \n3\n");
+    assert_eq!(send_bytes(&mut ctrl, "PUN? 1 2"), b"1=mrad \n2=mrad\n");
+    assert_eq!(send(&mut ctrl, "TMN? 1 2"), "1=-1.5 \n2=-1.5\n");
+    assert_eq!(send(&mut ctrl, "TMX? 1"), "1=36.5\n");
+    let help = send_bytes(&mut ctrl, "HLP?");
+    assert!(help.starts_with(b"The following commands are available: \n"));
+    assert!(help.ends_with(b" \nend of help\n"));
+    assert!(
+        help.windows(4).any(|w| w == b"\xb5rad"),
+        "µ is the cp1252 byte 0xB5"
+    );
+    assert!(
+        !String::from_utf8_lossy(&help).contains("ONL"),
+        "no ONL on an E-727"
+    );
+    // ONL is an unknown command there: silence, error 2.
+    assert_eq!(send(&mut ctrl, "ONL? 1"), "");
+    assert_eq!(send(&mut ctrl, "ERR?"), "2\n");
+    // The extra axis is listed, nothing more.
+    assert_eq!(send(&mut ctrl, "POS? 3"), "");
+    assert_eq!(send(&mut ctrl, "ERR?"), "15\n");
+    // Targets are in mrad, inside the one-sided travel.
+    send(&mut ctrl, "SVO 1 1");
+    send(&mut ctrl, "MOV 1 0.15");
+    assert_eq!(send(&mut ctrl, "ERR?"), "0\n");
+    send(&mut ctrl, "MOV 1 150");
+    assert_eq!(send(&mut ctrl, "ERR?"), "7\n");
+}
+
+#[test]
+fn e517_preset_starts_offline_and_moves_only_once_online() {
+    let (mut ctrl, mut plant) = real_rig(GcsControllerConfig::e517, |_| {});
+    assert!(String::from_utf8_lossy(&send_bytes(&mut ctrl, "HLP?")).contains("\nONL "));
+    assert_eq!(send(&mut ctrl, "ONL? 1 2"), "1=0 \n2=0\n");
+    send(&mut ctrl, "SVO A 1");
+    send(&mut ctrl, "MOV A 100");
+    assert_eq!(send(&mut ctrl, "ERR?"), "0\n", "accepted while offline");
+    let t = run(&mut ctrl, &mut plant, 0, 300);
+    assert!(
+        t[0].abs() < 1e-6,
+        "offline: the mirror does not move ({t:?})"
+    );
+    send(&mut ctrl, "ONL 1 1 2 1");
+    assert_eq!(send(&mut ctrl, "ERR?"), "0\n");
+    assert_eq!(send(&mut ctrl, "ONL?"), "1=1 \n2=1\n");
+    let t = run(&mut ctrl, &mut plant, 0, 300);
+    assert!((t[0] - 100e-6).abs() < 1e-6, "online: it moves ({t:?})");
+    send(&mut ctrl, "ONL 3 1");
+    assert_eq!(send(&mut ctrl, "ERR?"), "15\n");
+}
+
+#[test]
+fn atz_query_reports_completion_after_the_configured_time() {
+    let (mut ctrl, mut plant) = real_rig(GcsControllerConfig::e727_s335, |c| {
+        c.auto_zero_time_s = 0.1;
+    });
+    assert_eq!(send(&mut ctrl, "ATZ? 1"), "1=0\n", "never ran");
+    send(&mut ctrl, "ATZ 1 0");
+    assert_eq!(send(&mut ctrl, "ERR?"), "0\n");
+    run(&mut ctrl, &mut plant, 0, 999);
+    assert_eq!(send(&mut ctrl, "ATZ? 1 2"), "1=0 \n2=0\n", "still running");
+    run(&mut ctrl, &mut plant, 0, 1);
+    assert_eq!(send(&mut ctrl, "ATZ? 1"), "1=1\n");
+    assert_eq!(
+        GcsControllerConfig::e727_s335(
+            &plant.config().pzt1.x,
+            &plant.config().pzt1.y,
+            plant.config().rate_hz
+        )
+        .auto_zero_time_s,
+        60.0,
+        "a real ATZ takes about a minute"
+    );
+}
+
+#[test]
+fn a_query_can_be_answered_and_still_latch_an_error() {
+    let (mut ctrl, _) = rig(0, 1);
+    ctrl.set_faults(GcsFaults {
+        latch_after_next_reply: Some(GcsErrorCode::Other(555)),
+        ..GcsFaults::default()
+    });
+    send(&mut ctrl, "SVO 1 1");
+    assert_eq!(send(&mut ctrl, "POS? 1"), "1=0\n");
+    assert_eq!(send(&mut ctrl, "ERR?"), "555\n");
+    assert_eq!(send(&mut ctrl, "POS? 1"), "1=0\n");
+    assert_eq!(send(&mut ctrl, "ERR?"), "0\n", "once");
 }
 
 mod properties {
