@@ -12,6 +12,42 @@ use bpc_drivers::gcs::{GcsConfig, GcsDriver, GcsError, GcsErrorCode};
 use serial_peer::{Step, duplex, queue_connector, spawn_peer};
 use tokio::time::Instant;
 
+/// What the driver reads on every new link before the first request (an
+/// E-727 in µrad with 3 axes, ±5 mrad travel, no `ONL`), then `rest`.
+fn on_connect(rest: Vec<Step>) -> Vec<Step> {
+    let mut steps = vec![
+        Step::Expect(b"HLP?\n"),
+        Step::Send(
+            b"The following commands are available: \n*IDN? Get Device Identification \n\
+              PUN? [{<AxisID>}] Get Position Unit (\xb5rad) \nend of help\n",
+        ),
+        Step::Expect(b"ERR?\n"),
+        Step::Send(b"0\n"),
+        Step::Expect(b"SAI?\n"),
+        Step::Send(b"1 \n2 \n3\n"),
+        Step::Expect(b"ERR?\n"),
+        Step::Send(b"0\n"),
+        Step::Expect(b"PUN? 1 2\n"),
+        Step::Send(b"1=\xb5rad \n2=\xb5rad\n"),
+        Step::Expect(b"ERR?\n"),
+        Step::Send(b"0\n"),
+        Step::Expect(b"TMN? 1 2\n"),
+        Step::Send(b"1=-5000 \n2=-5000\n"),
+        Step::Expect(b"ERR?\n"),
+        Step::Send(b"0\n"),
+        Step::Expect(b"TMX? 1 2\n"),
+        Step::Send(b"1=5000 \n2=5000\n"),
+        Step::Expect(b"ERR?\n"),
+        Step::Send(b"0\n"),
+    ];
+    steps.extend(rest);
+    steps
+}
+
+/// Requests and replies of [`on_connect`].
+const CONNECT_TX: u64 = 10;
+const CONNECT_RX: u64 = 10;
+
 fn config() -> GcsConfig {
     GcsConfig {
         travel_rad: (-5e-3, 5e-3),
@@ -24,13 +60,17 @@ async fn normal_operation_covers_every_tip_tilt_call() {
     let (host, device) = duplex();
     let peer = spawn_peer(
         device,
-        vec![
+        on_connect(vec![
             Step::Expect(b"*IDN?\n"),
             Step::Send(
                 b"(c)2015 Physik Instrumente (PI) GmbH & Co. KG, E-727, 0115012345, 13.21.00.09\n",
             ),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
             Step::Expect(b"SAI?\n"),
             Step::Send(b"1 \n2 \n3 \n4\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
             Step::Expect(b"SVO 1 1\n"),
             Step::Expect(b"ERR?\n"),
             Step::Send(b"0\n"),
@@ -39,21 +79,31 @@ async fn normal_operation_covers_every_tip_tilt_call() {
             Step::Send(b"0\n"),
             Step::Expect(b"ONT? 1\n"),
             Step::Send(b"1=1\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
             Step::Expect(b"POS? 2\n"),
             Step::Send(b"2=-3.2500000e+00\r\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
             Step::Expect(b"VOL? 2\n"),
             Step::Send(b"2=42.125\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
             Step::Expect(b"TMN? 1\n"),
             Step::Send(b"1=-1500.000\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
             Step::Expect(b"TMX? 1\n"),
             Step::Send(b"1=1500.000\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
             Step::Expect(b"SVO 2 0\n"),
             Step::Expect(b"ERR?\n"),
             Step::Send(b"0\n"),
             Step::Expect(b"SVA 2 50\n"),
             Step::Expect(b"ERR?\n"),
             Step::Send(b"0\n"),
-        ],
+        ]),
     );
     let mut d = GcsDriver::new(queue_connector(vec![host]), config()).unwrap();
     let id = d.identify().await.unwrap();
@@ -70,13 +120,18 @@ async fn normal_operation_covers_every_tip_tilt_call() {
     d.set_voltage(Axis::Y, 50.0).await.unwrap();
     peer.await.unwrap().unwrap();
     let s = d.stats();
-    assert_eq!(s.frames_tx, 15);
-    assert_eq!(s.frames_rx, 11);
+    // 7 queries and 4 commands, each followed by ERR?.
+    assert_eq!(s.frames_tx, CONNECT_TX + 22);
+    assert_eq!(s.frames_rx, CONNECT_RX + 18);
     assert_eq!(
         (s.protocol_errors, s.timeouts, s.device_errors, s.reconnects),
         (0, 0, 0, 0)
     );
     assert!(s.bytes_rx > 100 && s.bytes_tx > 80, "{s:?}");
+    let setup = d.setup().unwrap();
+    assert_eq!(setup.units[0].as_deref(), Some("µrad"));
+    assert_eq!(setup.travel_rad[1], (-5e-3, 5e-3));
+    assert!(!setup.put_online);
 }
 
 #[tokio::test(start_paused = true)]
@@ -84,26 +139,55 @@ async fn driver_specific_calls_beyond_the_trait() {
     let (host, device) = duplex();
     let peer = spawn_peer(
         device,
-        vec![
+        on_connect(vec![
             Step::Expect(b"SVO? 1\n"),
             Step::Send(b"1=1\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
             Step::Expect(b"SVA? 2\n"),
             Step::Send(b"2=12.000\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
             // move_by reads the target first, then sends the relative move.
             Step::Expect(b"MOV? 1\n"),
             Step::Send(b"1=100.000\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
             Step::Expect(b"MVR 1 -50\n"),
             Step::Expect(b"ERR?\n"),
             Step::Send(b"0\n"),
             // 4.9 mrad + 0.2 mrad would leave the 5 mrad travel: refused.
             Step::Expect(b"MOV? 1\n"),
             Step::Send(b"1=4900\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
+            // ATZ runs in the background: ATZ? polls until it says 1.
             Step::Expect(b"ATZ 2 0\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
+            Step::Expect(b"ATZ? 2\n"),
+            Step::Send(b"2=0\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
+            Step::Expect(b"ATZ? 2\n"),
+            Step::Send(b"2=1\n"),
             Step::Expect(b"ERR?\n"),
             Step::Send(b"0\n"),
             Step::Expect(b"ERR?\n"),
             Step::Send(b"10\n"),
-        ],
+            // An ATZ that never completes.
+            Step::Expect(b"ATZ 1 0\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
+            Step::Expect(b"ATZ? 1\n"),
+            Step::Send(b"1=0\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
+            Step::Expect(b"ATZ? 1\n"),
+            Step::Send(b"1=0\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
+        ]),
     );
     let mut d = GcsDriver::new(queue_connector(vec![host]), config()).unwrap();
     assert!(d.servo(Axis::X).await.unwrap());
@@ -111,11 +195,23 @@ async fn driver_specific_calls_beyond_the_trait() {
     d.move_by(Axis::X, -50e-6).await.unwrap();
     let e = d.move_by(Axis::X, 0.2e-3).await.unwrap_err();
     assert_eq!(e.kind(), ErrorKind::OutOfRange);
-    d.auto_zero(Axis::Y, 0.0).await.unwrap();
+    let mut polls = Vec::new();
+    d.auto_zero_with_progress(Axis::Y, 0.0, |t| polls.push(t))
+        .await
+        .unwrap();
+    assert_eq!(polls, vec![Duration::from_millis(100)], "one poll said 0");
     assert_eq!(
         d.last_error().await.unwrap(),
         GcsErrorCode::ControllerStopped
     );
+    d.set_auto_zero_timeout(Duration::from_millis(150)).unwrap();
+    let e = d.auto_zero(Axis::X, 0.0).await.unwrap_err();
+    assert!(
+        matches!(&e, GcsError::NotCompleted { command, .. } if command == "ATZ 1 0"),
+        "{e:?}"
+    );
+    assert_eq!(e.kind(), ErrorKind::Timeout);
+    assert!(e.to_string().contains("did not complete"), "{e}");
     peer.await.unwrap().unwrap();
 }
 
@@ -124,7 +220,7 @@ async fn controller_error_codes_become_typed_errors() {
     let (host, device) = duplex();
     let peer = spawn_peer(
         device,
-        vec![
+        on_connect(vec![
             Step::Expect(b"MOV 1 2000\n"),
             Step::Expect(b"ERR?\n"),
             Step::Send(b"7\n"),
@@ -134,7 +230,7 @@ async fn controller_error_codes_become_typed_errors() {
             Step::Expect(b"SVA 1 10\n"),
             Step::Expect(b"ERR?\n"),
             Step::Send(b"79\n"),
-        ],
+        ]),
     );
     let mut d = GcsDriver::new(queue_connector(vec![host]), config()).unwrap();
     let e = d.move_to(Axis::X, 2e-3).await.unwrap_err();
@@ -168,10 +264,16 @@ async fn controller_error_codes_become_typed_errors() {
 #[tokio::test(start_paused = true)]
 async fn out_of_range_requests_are_refused_before_sending() {
     let (host, device) = duplex();
-    // The first bytes the controller sees are the POS? after the refusals.
+    // The first bytes the controller sees are the connect sequence and the
+    // POS? after the refusals.
     let peer = spawn_peer(
         device,
-        vec![Step::Expect(b"POS? 1\n"), Step::Send(b"1=0\n")],
+        on_connect(vec![
+            Step::Expect(b"POS? 1\n"),
+            Step::Send(b"1=0\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
+        ]),
     );
     let mut d = GcsDriver::new(queue_connector(vec![host]), config()).unwrap();
     let e = d.move_to(Axis::X, 0.01).await.unwrap_err();
@@ -187,7 +289,7 @@ async fn out_of_range_requests_are_refused_before_sending() {
     );
     assert_eq!(d.position(Axis::X).await.unwrap(), 0.0);
     peer.await.unwrap().unwrap();
-    assert_eq!(d.stats().frames_tx, 1);
+    assert_eq!(d.stats().frames_tx, CONNECT_TX + 2);
 }
 
 #[tokio::test(start_paused = true)]
@@ -195,7 +297,7 @@ async fn silent_controller_times_out_and_err_query_explains_rejected_queries() {
     let (host, device) = duplex();
     let peer = spawn_peer(
         device,
-        vec![
+        on_connect(vec![
             // Plain timeout: no reply, ERR? says nothing is wrong.
             Step::Expect(b"POS? 1\n"),
             Step::Expect(b"ERR?\n"),
@@ -208,7 +310,7 @@ async fn silent_controller_times_out_and_err_query_explains_rejected_queries() {
             Step::Expect(b"SVO 1 1\n"),
             Step::Expect(b"ERR?\n"),
             Step::Silent,
-        ],
+        ]),
     );
     let cfg = config();
     let timeout = cfg.request_timeout;
@@ -249,10 +351,12 @@ async fn garbage_and_truncated_replies_lose_no_good_reply() {
     let (host, device) = duplex();
     let peer = spawn_peer(
         device,
-        vec![
+        on_connect(vec![
             Step::Expect(b"POS? 1\n"),
             // Line noise, a corrupt line, then the real reply.
             Step::Send(b"\xff\x00\n1=9\xfe9\n1=0.5\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
             // A truncated reply (no LF) then silence: the driver times out,
             // asks ERR?, and the stale half line must not poison what follows.
             Step::Expect(b"POS? 1\n"),
@@ -261,10 +365,20 @@ async fn garbage_and_truncated_replies_lose_no_good_reply() {
             Step::Send(b"0\n"),
             Step::Expect(b"POS? 1\n"),
             Step::Send(b"1=0.75\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
             // Leading noise on the reply line itself is stripped.
             Step::Expect(b"ONT? 1\n"),
             Step::Send(b"\x00\x001=0\n"),
-        ],
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
+            // Nothing but garbage: a protocol error that says so, not a
+            // bare timeout.
+            Step::Expect(b"POS? 1\n"),
+            Step::Send(b"1=\x80\x81\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
+        ]),
     );
     let mut d = GcsDriver::new(queue_connector(vec![host]), config()).unwrap();
     assert_eq!(d.position(Axis::X).await.unwrap(), 0.5e-6);
@@ -273,8 +387,11 @@ async fn garbage_and_truncated_replies_lose_no_good_reply() {
     assert_eq!(e.kind(), ErrorKind::Timeout);
     assert_eq!(d.position(Axis::X).await.unwrap(), 0.75e-6);
     assert!(!d.on_target(Axis::X).await.unwrap());
+    let e = d.position(Axis::X).await.unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::Protocol, "{e:?}");
+    assert!(e.to_string().contains("not cp1252 text"), "{e}");
     peer.await.unwrap().unwrap();
-    assert_eq!(d.stats().protocol_errors, 3);
+    assert_eq!(d.stats().protocol_errors, 4);
 }
 
 #[tokio::test(start_paused = true)]
@@ -283,7 +400,7 @@ async fn late_replies_after_a_timeout_do_not_answer_the_next_request() {
     let late_sent = std::sync::Arc::new(tokio::sync::Notify::new());
     let peer = spawn_peer(
         device,
-        vec![
+        on_connect(vec![
             // The controller answers 2.5 s late, after both the POS? deadline
             // (1 s) and the follow-up ERR? deadline (2 s) have passed.
             Step::Expect(b"POS? 1\n"),
@@ -295,7 +412,9 @@ async fn late_replies_after_a_timeout_do_not_answer_the_next_request() {
             // The next POS? must get its own answer, not the stale `1=5`.
             Step::Expect(b"POS? 1\n"),
             Step::Send(b"1=7\n"),
-        ],
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
+        ]),
     );
     let mut d = GcsDriver::new(queue_connector(vec![host]), config()).unwrap();
     assert_eq!(
@@ -315,10 +434,20 @@ async fn late_replies_after_a_timeout_do_not_answer_the_next_request() {
 async fn disconnect_is_reported_then_the_next_request_reconnects() {
     let (host1, device1) = duplex();
     let (host2, device2) = duplex();
-    let peer1 = spawn_peer(device1, vec![Step::Expect(b"POS? 1\n"), Step::Close]);
+    let peer1 = spawn_peer(
+        device1,
+        on_connect(vec![Step::Expect(b"POS? 1\n"), Step::Close]),
+    );
+    // The new link is read anew before the retried request.
     let peer2 = spawn_peer(
         device2,
-        vec![Step::Expect(b"POS? 1\n"), Step::Send(b"1=2\n"), Step::Close],
+        on_connect(vec![
+            Step::Expect(b"POS? 1\n"),
+            Step::Send(b"1=2\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
+            Step::Close,
+        ]),
     );
     let mut d = GcsDriver::new(queue_connector(vec![host1, host2]), config()).unwrap();
     let e = d.position(Axis::X).await.unwrap_err();
@@ -345,18 +474,24 @@ async fn disconnect_is_reported_then_the_next_request_reconnects() {
 
 #[tokio::test(start_paused = true)]
 async fn a_stuck_write_times_out_and_the_next_request_starts_on_a_new_link() {
-    // A 4-byte pipe the controller never reads: the MOV line cannot go out.
+    // A 4-byte pipe the controller never reads: the first line the driver
+    // writes on it (`HLP?` of the connect sequence) cannot go out.
     let (stuck_host, _stuck_device) = tokio::io::duplex(4);
     let (host, device) = duplex();
     let peer = spawn_peer(
         device,
-        vec![Step::Expect(b"POS? 1\n"), Step::Send(b"1=1\n")],
+        on_connect(vec![
+            Step::Expect(b"POS? 1\n"),
+            Step::Send(b"1=1\n"),
+            Step::Expect(b"ERR?\n"),
+            Step::Send(b"0\n"),
+        ]),
     );
     let mut d =
         GcsDriver::new(queue_connector(vec![Box::new(stuck_host), host]), config()).unwrap();
     let e = d.move_to(Axis::X, 12.5e-6).await.unwrap_err();
     assert!(
-        matches!(e, GcsError::Timeout { ref command, .. } if command == "MOV 1 12.5"),
+        matches!(e, GcsError::Timeout { ref command, .. } if command == "HLP?"),
         "{e:?}"
     );
     assert!(
@@ -397,18 +532,22 @@ mod pty {
         let (host, device) = SerialStream::pair().unwrap();
         let peer = spawn_peer(
             device,
-            vec![
+            on_connect(vec![
                 Step::Expect(b"*IDN?\n"),
                 Step::Send(b"(c)2015 Physik Instrumente (PI) GmbH & Co. KG, E-727, 0115012345, 13.21.00.09\n"),
+                Step::Expect(b"ERR?\n"),
+                Step::Send(b"0\n"),
                 Step::Expect(b"SVO 1 1\n"),
                 Step::Expect(b"ERR?\n"),
                 Step::Send(b"0\n"),
                 Step::Expect(b"POS? 1\n"),
                 Step::Send(b"1=12.5\r\n"),
+                Step::Expect(b"ERR?\n"),
+                Step::Send(b"0\n"),
                 Step::Expect(b"MOV 2 -7\n"),
                 Step::Expect(b"ERR?\n"),
                 Step::Send(b"7\n"),
-            ],
+            ]),
         );
         let cfg = GcsConfig {
             request_timeout: Duration::from_secs(10),
@@ -432,7 +571,7 @@ mod pty {
         let mut d = GcsDriver::new(queue_connector(vec![boxed]), config()).unwrap();
         let e = d.on_target(Axis::X).await.unwrap_err();
         assert_eq!(e.kind(), ErrorKind::Timeout);
-        // ONT? and the follow-up ERR? both timed out.
+        // The connect sequence's HLP? and the follow-up ERR? both timed out.
         assert_eq!(d.stats().timeouts, 2);
         drop(device);
     }
@@ -441,7 +580,7 @@ mod pty {
     #[tokio::test]
     async fn closed_pseudo_terminal_is_a_disconnect() {
         let (host, device) = SerialStream::pair().unwrap();
-        let peer = spawn_peer(device, vec![Step::Expect(b"ONT? 1\n"), Step::Close]);
+        let peer = spawn_peer(device, vec![Step::Expect(b"HLP?\n"), Step::Close]);
         let cfg = GcsConfig {
             request_timeout: Duration::from_secs(10),
             ..config()
@@ -465,13 +604,21 @@ async fn tcp_link_reconnects_after_the_controller_drops_it() {
     let port = listener.local_addr().unwrap().port();
     let server = tokio::spawn(async move {
         let (first, _) = listener.accept().await.unwrap();
-        spawn_peer(first, vec![Step::Expect(b"ONT? 1\n"), Step::Close])
-            .await
-            .unwrap()?;
+        spawn_peer(
+            first,
+            on_connect(vec![Step::Expect(b"ONT? 1\n"), Step::Close]),
+        )
+        .await
+        .unwrap()?;
         let (second, _) = listener.accept().await.unwrap();
         spawn_peer(
             second,
-            vec![Step::Expect(b"ONT? 1\n"), Step::Send(b"1=1\n")],
+            on_connect(vec![
+                Step::Expect(b"ONT? 1\n"),
+                Step::Send(b"1=1\n"),
+                Step::Expect(b"ERR?\n"),
+                Step::Send(b"0\n"),
+            ]),
         )
         .await
         .unwrap()

@@ -243,8 +243,9 @@ async fn gcs_open_loop_voltage_drives_the_mirror_by_its_gain() {
     let mut d = gcs_driver(host);
     d.set_voltage(Axis::X, 80.0).await.unwrap();
     assert_eq!(d.open_loop_output(Axis::X).await.unwrap(), 80.0);
-    assert_eq!(d.voltage(Axis::X).await.unwrap(), 80.0);
+    // The output follows at the next servo sample.
     let_pass(Duration::from_millis(50)).await;
+    assert_eq!(d.voltage(Axis::X).await.unwrap(), 80.0);
     let gain = rig.lock().unwrap().plant.config().pzt1.x.gain_rad_per_v;
     let tilt = d.position(Axis::X).await.unwrap();
     // 30 V above the zero voltage, less the play operator's lag (0.3 × 1.5 V).
@@ -269,8 +270,13 @@ async fn gcs_error_codes_reach_the_driver_with_their_kinds() {
     assert_eq!(device_code(&e), GcsErrorCode::VoltageOutOfLimits);
     assert_eq!(e.kind(), ErrorKind::OutOfRange);
     d.set_servo(Axis::X, true).await.unwrap();
-    // 7: target beyond TMX (the driver allows up to 2.5 mrad).
+    // Beyond TMX: the driver read TMN/TMX on connecting and refuses it
+    // (its own limit is 2.5 mrad) ...
     let e = d.move_to(Axis::X, 1.5e-3).await.unwrap_err();
+    assert!(matches!(e, GcsError::OutOfRange { .. }), "{e:?}");
+    assert_eq!(e.kind(), ErrorKind::OutOfRange);
+    // ... and the controller answers 7 to what gets through anyway.
+    let e = d.command(&Raw("MOV 1 1500")).await.unwrap_err();
     assert_eq!(device_code(&e), GcsErrorCode::PositionOutOfLimits);
     assert_eq!(e.kind(), ErrorKind::OutOfRange);
     assert_eq!(d.target(Axis::X).await.unwrap(), 0.0, "not executed");
@@ -307,13 +313,14 @@ async fn gcs_error_codes_reach_the_driver_with_their_kinds() {
 async fn gcs_auto_zero_takes_virtual_time() {
     let (_rig, host, _) = duplex_rig(5, 0.0);
     let mut d = gcs_driver(host);
-    d.auto_zero(Axis::X, -20.0).await.unwrap();
-    assert_eq!(
-        d.voltage(Axis::X).await.unwrap(),
-        -20.0,
-        "procedure running"
-    );
-    let_pass(Duration::from_millis(60)).await;
+    let start = Instant::now();
+    let mut polls = Vec::new();
+    d.auto_zero_with_progress(Axis::X, -20.0, |t| polls.push(t))
+        .await
+        .unwrap();
+    // The driver waited for ATZ? = 1: 50 ms of procedure, polled every 100 ms.
+    assert!(start.elapsed() >= Duration::from_millis(50));
+    assert!(polls.is_empty(), "done at the first poll: {polls:?}");
     assert_eq!(d.voltage(Axis::X).await.unwrap(), 50.0, "axis handed back");
     let e = d.auto_zero(Axis::X, -25.0).await.unwrap_err();
     assert_eq!(device_code(&e), GcsErrorCode::VoltageOutOfLimits);

@@ -3,12 +3,28 @@
 //! [`GcsDriver`] sits on a [`Link`] (a [`Connector`] plus at most one open stream). It
 //! sends one request at a time and enforces the GCS discipline:
 //!
+//! - on every new stream, before the first request, it reads the controller's
+//!   set-up ([`ControllerSetup`]): `HLP?` (which commands it has), `SAI?`
+//!   (the configured axes must be among them; a real E-727 lists 3), `PUN?`
+//!   (the position unit: angles are converted with what the controller says,
+//!   [`GcsConfig::units_per_rad`] is only the fallback for a controller
+//!   without `PUN?`), `TMN?`/`TMX?` (its travel), and, where `HLP?` lists
+//!   `ONL` (E-517, E-616), `ONL <chan> 1` for both channels checked with
+//!   `ONL?` (those controllers power up OFFLINE);
 //! - a command without a reply (`MOV`, `SVO`, `SVA`, ...) is always followed by
 //!   `ERR?`; a non-zero code becomes [`GcsError::Device`];
+//! - an answered query is followed by `ERR?` as well (as PI's own library
+//!   does), so an error the query latched is reported against the query and
+//!   not against the next `MOV`;
 //! - a query that gets no reply in time is followed by `ERR?` as well, because
 //!   a controller stays silent on a query it rejects (a bad axis id, for
 //!   instance): a non-zero code is reported as the device error, otherwise the
-//!   request is a [`GcsError::Timeout`];
+//!   request is a [`GcsError::Timeout`] (or a [`GcsError::Protocol`] when
+//!   bytes that are not cp1252 text were dropped meanwhile);
+//! - `ATZ` runs for about a minute in the controller:
+//!   [`auto_zero`](GcsDriver::auto_zero) sends it and polls `ATZ?` every
+//!   [`GcsConfig::poll_interval`] until it reports success, or fails with
+//!   [`GcsError::NotCompleted`] after [`GcsConfig::auto_zero_timeout`];
 //! - every request has a deadline ([`GcsConfig::request_timeout`]);
 //! - when the stream ends or fails, it is dropped and the request fails with
 //!   [`GcsError::Disconnected`]; the next request opens a new stream through
@@ -16,9 +32,10 @@
 //!   automatically (an `MVR` must not run twice).
 //!
 //! Angles and voltages are converted and range-checked *before* anything is
-//! sent: the driver refuses targets outside [`GcsConfig::travel_rad`] and
-//! voltages outside [`GcsConfig::voltage_range_v`] with
-//! [`GcsError::OutOfRange`], whatever the controller would accept.
+//! sent: the driver refuses targets outside [`GcsConfig::travel_rad`] (the
+//! host's own limit, checked before connecting) or outside the controller's
+//! `TMN`..`TMX`, and voltages outside [`GcsConfig::voltage_range_v`], with
+//! [`GcsError::OutOfRange`].
 //!
 //! Late replies: after a timeout, bytes that arrived in the meantime are
 //! discarded before the next request is sent (see
@@ -33,8 +50,9 @@ use tokio::time::Instant;
 
 use crate::device::{Axis, Identity, TipTilt};
 use crate::gcs::command::{
-    Atz, AxisId, Command, ErrQuery, Idn, Mov, MovQuery, Mvr, OntQuery, PosQuery, Query, Sai, Sva,
-    SvaQuery, Svo, SvoQuery, TmnQuery, TmxQuery, VolQuery,
+    Atz, AtzQuery, AxisId, Command, ErrQuery, Hlp, Idn, Mov, MovQuery, Mvr, Onl, OnlQuery,
+    OntQuery, PosQuery, PunQuery, Query, Sai, Sva, SvaQuery, Svo, SvoQuery, TmnQuery, TmxQuery,
+    VolQuery, angle_units_per_rad,
 };
 use crate::gcs::error::{GcsError, GcsErrorCode};
 use crate::gcs::framer::{GcsEvent, GcsFramer};
@@ -53,16 +71,56 @@ pub struct GcsConfig {
     pub channel_x: AxisId,
     /// Piezo output channel of the Y axis, for `VOL?`.
     pub channel_y: AxisId,
-    /// Controller position units per radian (1e6 when the controller is set
-    /// up in µrad). Host → controller multiplies, controller → host divides,
-    /// so decimal targets like 12.5 µrad go out as `12.5`.
+    /// Position units per radian for a controller that cannot tell (no
+    /// `PUN?`); otherwise the unit `PUN?` prints decides. Host → controller
+    /// multiplies, controller → host divides, so decimal targets like
+    /// 12.5 µrad go out as `12.5`.
     pub units_per_rad: f64,
-    /// Allowed closed-loop targets `(min_rad, max_rad)`, checked before sending.
+    /// The host's own limit on closed-loop targets `(min_rad, max_rad)`,
+    /// checked before sending, on top of the controller's `TMN`..`TMX`.
     pub travel_rad: (f64, f64),
     /// Allowed open-loop outputs `(min_v, max_v)`, checked before sending.
     pub voltage_range_v: (f64, f64),
-    /// Deadline of every request (command + `ERR?`, or query).
+    /// Deadline of every request (command + `ERR?`, or query + `ERR?`).
     pub request_timeout: Duration,
+    /// How long an `ATZ` may take before [`GcsError::NotCompleted`] (PI: about
+    /// a minute per axis).
+    pub auto_zero_timeout: Duration,
+    /// Interval between `ATZ?` polls.
+    pub poll_interval: Duration,
+}
+
+/// What the driver read from the controller on connecting (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerSetup {
+    /// Mnemonics `HLP?` listed, upper case (empty: the controller has no `HLP?`).
+    pub commands: Vec<String>,
+    /// The axes `SAI?` listed.
+    pub axes: Vec<AxisId>,
+    /// The units `PUN?` printed for X and Y (`None`: no `PUN?`, the
+    /// configured [`GcsConfig::units_per_rad`] is used).
+    pub units: [Option<String>; 2],
+    /// Position units per radian of X and Y.
+    pub units_per_rad: [f64; 2],
+    /// `TMN`..`TMX` of X and Y, in radians.
+    pub travel_rad: [(f64, f64); 2],
+    /// Whether `ONL` was sent (the controller has it).
+    pub put_online: bool,
+}
+
+impl ControllerSetup {
+    /// Whether `HLP?` listed a mnemonic (`true` when there was no `HLP?`: the
+    /// core commands are then assumed).
+    pub fn has(&self, mnemonic: &str) -> bool {
+        self.commands.is_empty() || self.commands.iter().any(|c| c == mnemonic)
+    }
+
+    fn index(axis: Axis) -> usize {
+        match axis {
+            Axis::X => 0,
+            Axis::Y => 1,
+        }
+    }
 }
 
 impl GcsConfig {
@@ -79,6 +137,8 @@ impl GcsConfig {
             travel_rad: (-2.5e-3, 2.5e-3),
             voltage_range_v: (-30.0, 130.0),
             request_timeout: Duration::from_secs(1),
+            auto_zero_timeout: Duration::from_secs(180),
+            poll_interval: Duration::from_millis(100),
         }
     }
 
@@ -96,6 +156,11 @@ impl GcsConfig {
                 "travel_rad {:?} and voltage_range_v {:?} must be finite (min, max) pairs",
                 self.travel_rad, self.voltage_range_v
             )));
+        }
+        if self.poll_interval.is_zero() || self.auto_zero_timeout.is_zero() {
+            return Err(GcsError::InvalidInput(
+                "poll_interval and auto_zero_timeout must not be zero".into(),
+            ));
         }
         if self.request_timeout.is_zero() {
             return Err(GcsError::InvalidInput(
@@ -125,10 +190,14 @@ pub struct GcsDriver<C> {
     link: Link<C>,
     framer: GcsFramer,
     config: GcsConfig,
+    setup: Option<ControllerSetup>,
 }
 
 enum ReadFailure {
-    Timeout,
+    /// No reply; whether bytes that are not text were dropped meanwhile.
+    Timeout {
+        garbage: bool,
+    },
     Closed(String),
 }
 
@@ -140,12 +209,38 @@ impl<C: Connector> GcsDriver<C> {
             link: Link::new(connector),
             framer: GcsFramer::new(),
             config,
+            setup: None,
         })
+    }
+
+    /// What was read from the controller on this stream, if connected and read.
+    pub fn setup(&self) -> Option<&ControllerSetup> {
+        self.setup.as_ref().filter(|_| self.link.is_connected())
+    }
+
+    /// Connect (if needed) and read the controller's set-up now, rather than
+    /// at the first request.
+    pub async fn connect(&mut self) -> Result<&ControllerSetup, GcsError> {
+        self.ensure_setup().await?;
+        self.setup
+            .as_ref()
+            .ok_or_else(|| GcsError::Setup("no set-up after connecting".into()))
     }
 
     /// The configuration in use.
     pub fn config(&self) -> &GcsConfig {
         &self.config
+    }
+
+    /// Change how long [`auto_zero`](Self::auto_zero) waits (must not be zero).
+    pub fn set_auto_zero_timeout(&mut self, timeout: Duration) -> Result<(), GcsError> {
+        let config = GcsConfig {
+            auto_zero_timeout: timeout,
+            ..self.config.clone()
+        };
+        config.validate()?;
+        self.config = config;
+        Ok(())
     }
 
     /// A snapshot of the link counters.
@@ -158,20 +253,143 @@ impl<C: Connector> GcsDriver<C> {
         self.link.is_connected()
     }
 
-    /// Send a query and parse its reply (see the module docs for the timeout
-    /// and `ERR?` handling).
+    /// Send a query, parse its reply and check `ERR?` (see the module docs for
+    /// the timeout and `ERR?` handling). Reads the controller's set-up first
+    /// on a new stream.
     pub async fn query<Q: Query>(&mut self, query: &Q) -> Result<Q::Response, GcsError> {
+        self.ensure_setup().await?;
+        self.exchange_query(query).await
+    }
+
+    /// Send a command that has no reply, then check `ERR?`. Reads the
+    /// controller's set-up first on a new stream.
+    pub async fn command<K: Command>(&mut self, command: &K) -> Result<(), GcsError> {
+        self.ensure_setup().await?;
+        self.exchange_command(command).await
+    }
+
+    async fn ensure_setup(&mut self) -> Result<(), GcsError> {
+        if !self.link.is_connected() {
+            self.setup = None;
+        }
+        if self.setup.is_none() {
+            let setup = self.read_setup().await?;
+            self.setup = Some(setup);
+        }
+        Ok(())
+    }
+
+    /// The connect sequence (see the module docs).
+    async fn read_setup(&mut self) -> Result<ControllerSetup, GcsError> {
+        let commands = match self.exchange_query(&Hlp).await {
+            Ok(lines) => Hlp::mnemonics(&lines),
+            Err(e) if Self::not_supported(&e) => Vec::new(),
+            Err(e) => return Err(e),
+        };
+        let mut setup = ControllerSetup {
+            commands,
+            axes: Vec::new(),
+            units: [None, None],
+            units_per_rad: [self.config.units_per_rad; 2],
+            travel_rad: [(f64::NEG_INFINITY, f64::INFINITY); 2],
+            put_online: false,
+        };
+        setup.axes = self.exchange_query(&Sai { all: false }).await?;
+        let ids = [self.config.axis_x.clone(), self.config.axis_y.clone()];
+        for id in &ids {
+            if !setup.axes.contains(id) {
+                return Err(GcsError::Setup(format!(
+                    "the controller has no axis {id} (SAI? lists {})",
+                    setup
+                        .axes
+                        .iter()
+                        .map(AxisId::as_str)
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )));
+            }
+        }
+        if setup.has("PUN?") {
+            match self.exchange_query(&PunQuery { axes: ids.to_vec() }).await {
+                Ok(units) => {
+                    for (i, (id, unit)) in units.into_iter().enumerate() {
+                        let k = angle_units_per_rad(&unit).ok_or_else(|| {
+                            GcsError::Setup(format!("axis {id} is in {unit:?}, not an angle unit"))
+                        })?;
+                        setup.units_per_rad[i] = k;
+                        setup.units[i] = Some(unit);
+                    }
+                }
+                Err(e) if Self::not_supported(&e) => {}
+                Err(e) => return Err(e),
+            }
+        }
+        let min = self
+            .exchange_query(&TmnQuery { axes: ids.to_vec() })
+            .await?;
+        let max = self
+            .exchange_query(&TmxQuery { axes: ids.to_vec() })
+            .await?;
+        for i in 0..2 {
+            let k = setup.units_per_rad[i];
+            setup.travel_rad[i] = (min[i].1 / k, max[i].1 / k);
+        }
+        if setup.commands.iter().any(|c| c == "ONL") {
+            let channels = [self.config.channel_x.clone(), self.config.channel_y.clone()];
+            self.exchange_command(&Onl {
+                values: channels.iter().map(|c| (c.clone(), true)).collect(),
+            })
+            .await?;
+            let online = self
+                .exchange_query(&OnlQuery {
+                    axes: channels.to_vec(),
+                })
+                .await?;
+            if let Some((chan, _)) = online.iter().find(|(_, on)| !on) {
+                return Err(GcsError::Setup(format!(
+                    "channel {chan} stays OFFLINE after ONL (ONL? says 0)"
+                )));
+            }
+            setup.put_online = true;
+        }
+        Ok(setup)
+    }
+
+    /// Whether a query failed because the controller does not have it (it
+    /// stays silent and `ERR?` says 2; a plain timeout is a dead link).
+    fn not_supported(e: &GcsError) -> bool {
+        matches!(
+            e,
+            GcsError::Device {
+                code: GcsErrorCode::UnknownCommand,
+                ..
+            }
+        )
+    }
+
+    async fn exchange_query<Q: Query>(&mut self, query: &Q) -> Result<Q::Response, GcsError> {
         let mut bytes = Vec::new();
         query.encode(&mut bytes)?;
         let line = query.line();
         let deadline = Instant::now() + self.config.request_timeout;
         self.send(&bytes, &line).await?;
         match self.read_reply(deadline).await {
-            Ok(lines) => query.parse_response(&lines).inspect_err(|_| {
-                self.link.stats.protocol_errors += 1;
-            }),
+            Ok(lines) => {
+                // The error a query latched belongs to it (PI's library asks too).
+                let code = self.ask_error().await.map_err(|e| Self::blame(e, &line))?;
+                if code != GcsErrorCode::NoError {
+                    self.link.stats.device_errors += 1;
+                    return Err(GcsError::Device {
+                        command: line,
+                        code,
+                    });
+                }
+                query.parse_response(&lines).inspect_err(|_| {
+                    self.link.stats.protocol_errors += 1;
+                })
+            }
             Err(ReadFailure::Closed(reason)) => Err(self.lost(line, reason)),
-            Err(ReadFailure::Timeout) => {
+            Err(ReadFailure::Timeout { garbage }) => {
                 self.link.stats.timeouts += 1;
                 // A rejected query gets no reply; ask why, with a fresh deadline.
                 let after = self.config.request_timeout;
@@ -179,6 +397,13 @@ impl<C: Connector> GcsDriver<C> {
                     Err(GcsError::Disconnected { reason, .. }) => Err(GcsError::Disconnected {
                         command: line,
                         reason,
+                    }),
+                    Ok(GcsErrorCode::NoError) | Err(_) if garbage => Err(GcsError::Protocol {
+                        command: line,
+                        what: format!(
+                            "no usable reply within {after:?}: bytes that are not cp1252 text were dropped"
+                        ),
+                        reply: String::new(),
                     }),
                     Ok(GcsErrorCode::NoError) | Err(_) => Err(GcsError::Timeout {
                         command: line,
@@ -196,24 +421,27 @@ impl<C: Connector> GcsDriver<C> {
         }
     }
 
-    /// Send a command that has no reply, then check `ERR?`.
-    pub async fn command<K: Command>(&mut self, command: &K) -> Result<(), GcsError> {
+    /// Report a failure of the follow-up `ERR?` against the request it checked.
+    fn blame(e: GcsError, line: &str) -> GcsError {
+        match e {
+            GcsError::Timeout { after, .. } => GcsError::Timeout {
+                command: line.to_owned(),
+                after,
+            },
+            GcsError::Disconnected { reason, .. } => GcsError::Disconnected {
+                command: line.to_owned(),
+                reason,
+            },
+            other => other,
+        }
+    }
+
+    async fn exchange_command<K: Command>(&mut self, command: &K) -> Result<(), GcsError> {
         let mut bytes = Vec::new();
         command.encode(&mut bytes)?;
         let line = command.line();
         self.send(&bytes, &line).await?;
-        let code = self.ask_error().await.map_err(|e| match e {
-            // Report the failure against the command the caller sent.
-            GcsError::Timeout { after, .. } => GcsError::Timeout {
-                command: line.clone(),
-                after,
-            },
-            GcsError::Disconnected { reason, .. } => GcsError::Disconnected {
-                command: line.clone(),
-                reason,
-            },
-            other => other,
-        })?;
+        let code = self.ask_error().await.map_err(|e| Self::blame(e, &line))?;
         if code == GcsErrorCode::NoError {
             Ok(())
         } else {
@@ -237,7 +465,8 @@ impl<C: Connector> GcsDriver<C> {
 
     /// `ERR?`: read and clear the latched error code.
     pub async fn last_error(&mut self) -> Result<GcsErrorCode, GcsError> {
-        self.query(&ErrQuery).await
+        self.ensure_setup().await?;
+        self.ask_error().await
     }
 
     /// `SVO?`: whether the servo of an axis is on.
@@ -250,7 +479,7 @@ impl<C: Connector> GcsDriver<C> {
     pub async fn target(&mut self, axis: Axis) -> Result<f64, GcsError> {
         let id = self.config.axis(axis).clone();
         let units = self.query_one(&MovQuery::one(id)).await?;
-        Ok(units / self.config.units_per_rad)
+        Ok(units / self.units_per_rad(axis))
     }
 
     /// `SVA?`: the last open-loop output command of an axis, in volts.
@@ -262,17 +491,55 @@ impl<C: Connector> GcsDriver<C> {
     /// `MVR` after checking, with `MOV?`, that the new target stays in travel.
     pub async fn move_by(&mut self, axis: Axis, delta_rad: f64) -> Result<(), GcsError> {
         let target = self.target(axis).await?;
-        let units = self.to_units("relative move (rad)", delta_rad)?;
-        self.check_travel(target + delta_rad)?;
+        let units = self.to_units(axis, "relative move (rad)", delta_rad)?;
+        self.check_travel(axis, target + delta_rad)?;
         let id = self.config.axis(axis).clone();
         self.command(&Mvr::one(id, units)).await
     }
 
-    /// `ATZ`: automatic zero-point calibration of an axis.
+    /// `ATZ`: automatic zero-point calibration of an axis, to completion.
+    /// The mirror swings over its range meanwhile. See
+    /// [`auto_zero_with_progress`](Self::auto_zero_with_progress).
     pub async fn auto_zero(&mut self, axis: Axis, low_voltage_v: f64) -> Result<(), GcsError> {
+        self.auto_zero_with_progress(axis, low_voltage_v, |_| {})
+            .await
+    }
+
+    /// `ATZ`, then `ATZ?` every [`GcsConfig::poll_interval`] until the
+    /// controller reports success; `progress` gets the time elapsed after
+    /// every poll that is not yet done. Fails with [`GcsError::NotCompleted`]
+    /// after [`GcsConfig::auto_zero_timeout`].
+    pub async fn auto_zero_with_progress(
+        &mut self,
+        axis: Axis,
+        low_voltage_v: f64,
+        mut progress: impl FnMut(Duration),
+    ) -> Result<(), GcsError> {
         self.check_voltage(low_voltage_v)?;
         let id = self.config.axis(axis).clone();
-        self.command(&Atz::one(id, low_voltage_v)).await
+        let atz = Atz::one(id.clone(), low_voltage_v);
+        self.command(&atz).await?;
+        let start = Instant::now();
+        loop {
+            tokio::time::sleep(self.config.poll_interval).await;
+            if self.query_one(&AtzQuery::one(id.clone())).await? {
+                return Ok(());
+            }
+            let elapsed = start.elapsed();
+            if elapsed >= self.config.auto_zero_timeout {
+                return Err(GcsError::NotCompleted {
+                    command: atz.line(),
+                    after: self.config.auto_zero_timeout,
+                });
+            }
+            progress(elapsed);
+        }
+    }
+
+    fn units_per_rad(&self, axis: Axis) -> f64 {
+        self.setup.as_ref().map_or(self.config.units_per_rad, |s| {
+            s.units_per_rad[ControllerSetup::index(axis)]
+        })
     }
 
     async fn query_one<Q, V>(&mut self, query: &Q) -> Result<V, GcsError>
@@ -291,17 +558,23 @@ impl<C: Connector> GcsDriver<C> {
         }
     }
 
-    fn to_units(&self, what: &str, rad: f64) -> Result<f64, GcsError> {
+    fn to_units(&self, axis: Axis, what: &str, rad: f64) -> Result<f64, GcsError> {
         if !rad.is_finite() {
             return Err(GcsError::InvalidInput(format!(
                 "{what} {rad} is not finite"
             )));
         }
-        Ok(rad * self.config.units_per_rad)
+        Ok(rad * self.units_per_rad(axis))
     }
 
-    fn check_travel(&self, target_rad: f64) -> Result<(), GcsError> {
-        let (min, max) = self.config.travel_rad;
+    /// The host limit, and the controller's travel once it is known.
+    fn check_travel(&self, axis: Axis, target_rad: f64) -> Result<(), GcsError> {
+        let (mut min, mut max) = self.config.travel_rad;
+        if let Some(s) = &self.setup {
+            let (lo, hi) = s.travel_rad[ControllerSetup::index(axis)];
+            min = min.max(lo);
+            max = max.min(hi);
+        }
         if (min..=max).contains(&target_rad) {
             Ok(())
         } else {
@@ -339,7 +612,7 @@ impl<C: Connector> GcsDriver<C> {
             Ok(lines) => ErrQuery.parse_response(&lines).inspect_err(|_| {
                 self.link.stats.protocol_errors += 1;
             }),
-            Err(ReadFailure::Timeout) => {
+            Err(ReadFailure::Timeout { .. }) => {
                 self.link.stats.timeouts += 1;
                 Err(GcsError::Timeout {
                     command: line,
@@ -353,6 +626,7 @@ impl<C: Connector> GcsDriver<C> {
     fn lost(&mut self, command: String, reason: String) -> GcsError {
         self.link.disconnect();
         self.framer.clear();
+        self.setup = None;
         GcsError::Disconnected { command, reason }
     }
 
@@ -384,6 +658,7 @@ impl<C: Connector> GcsDriver<C> {
 
     async fn read_reply(&mut self, deadline: Instant) -> Result<Vec<String>, ReadFailure> {
         let mut buf = [0u8; 512];
+        let mut garbage = false;
         loop {
             while let Some(event) = self.framer.next_event() {
                 match event {
@@ -391,14 +666,17 @@ impl<C: Connector> GcsDriver<C> {
                         self.link.stats.frames_rx += 1;
                         return Ok(lines);
                     }
-                    GcsEvent::Discarded(_) => self.link.stats.protocol_errors += 1,
+                    GcsEvent::Discarded(_) => {
+                        garbage = true;
+                        self.link.stats.protocol_errors += 1;
+                    }
                 }
             }
             match self.link.read(&mut buf, deadline).await {
                 Ok(n) => self.framer.push(&buf[..n]),
                 Err(LinkFailure::Timeout) => {
                     self.framer.clear();
-                    return Err(ReadFailure::Timeout);
+                    return Err(ReadFailure::Timeout { garbage });
                 }
                 Err(LinkFailure::Closed(reason)) => return Err(ReadFailure::Closed(reason)),
                 Err(LinkFailure::Connect(e)) => return Err(ReadFailure::Closed(e.to_string())),
@@ -416,10 +694,14 @@ impl<C: Connector> TipTilt for GcsDriver<C> {
     }
 
     async fn move_to(&mut self, axis: Axis, target_rad: f64) -> Result<(), GcsError> {
-        let units = self.to_units("tilt target (rad)", target_rad)?;
-        self.check_travel(target_rad)?;
+        self.to_units(axis, "tilt target (rad)", target_rad)?;
+        // The host limit first, before anything is sent or connected.
+        self.check_travel(axis, target_rad)?;
+        self.ensure_setup().await?;
+        self.check_travel(axis, target_rad)?;
+        let units = self.to_units(axis, "tilt target (rad)", target_rad)?;
         let id = self.config.axis(axis).clone();
-        self.command(&Mov::one(id, units)).await
+        self.exchange_command(&Mov::one(id, units)).await
     }
 
     async fn set_voltage(&mut self, axis: Axis, volts: f64) -> Result<(), GcsError> {
@@ -436,7 +718,7 @@ impl<C: Connector> TipTilt for GcsDriver<C> {
     async fn position(&mut self, axis: Axis) -> Result<f64, GcsError> {
         let id = self.config.axis(axis).clone();
         let units = self.query_one(&PosQuery::one(id)).await?;
-        Ok(units / self.config.units_per_rad)
+        Ok(units / self.units_per_rad(axis))
     }
 
     async fn voltage(&mut self, axis: Axis) -> Result<f64, GcsError> {
@@ -448,7 +730,7 @@ impl<C: Connector> TipTilt for GcsDriver<C> {
         let id = self.config.axis(axis).clone();
         let min = self.query_one(&TmnQuery::one(id.clone())).await?;
         let max = self.query_one(&TmxQuery::one(id)).await?;
-        let k = self.config.units_per_rad;
+        let k = self.units_per_rad(axis);
         Ok((min / k, max / k))
     }
 

@@ -175,6 +175,18 @@ pub enum GcsError {
         /// What was wrong.
         what: String,
     },
+    /// A long operation (`ATZ`) did not report completion in time.
+    #[error("`{command}` did not complete within {after:?}")]
+    NotCompleted {
+        /// The command that started it.
+        command: String,
+        /// The time allowed.
+        after: Duration,
+    },
+    /// The controller is not set up as the driver needs (an axis missing, a
+    /// unit that is not an angle, a channel that stays OFFLINE).
+    #[error("GCS controller set-up: {0}")]
+    Setup(String),
     /// The caller asked for something that cannot be encoded or is not configured.
     #[error("invalid GCS request: {0}")]
     InvalidInput(String),
@@ -197,7 +209,8 @@ impl Error for GcsError {
         match self {
             GcsError::Transport(e) => e.kind(),
             GcsError::Device { code, .. } => code.kind(),
-            GcsError::Timeout { .. } => ErrorKind::Timeout,
+            GcsError::Timeout { .. } | GcsError::NotCompleted { .. } => ErrorKind::Timeout,
+            GcsError::Setup(_) => ErrorKind::Device,
             GcsError::Disconnected { .. } => ErrorKind::Disconnected,
             GcsError::Protocol { .. } | GcsError::BadRequest { .. } => ErrorKind::Protocol,
             GcsError::InvalidInput(_) => ErrorKind::InvalidInput,

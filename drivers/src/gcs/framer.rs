@@ -4,7 +4,9 @@
 //! followed by LF (`"1=1.5 \n2=3.0\n"`); the last ends in LF alone. The framer
 //! accepts bytes in any chunking, tolerates CR before LF and line noise, and
 //! yields whole replies as [`GcsEvent::Reply`], each line without its
-//! continuation space.
+//! continuation space. Replies are cp1252 text: the symbols PI prints (`µ` in
+//! `PUN?` and `HLP?`, `°`, ...) are decoded ([`CodePage::Cp1252Symbols`]);
+//! other bytes outside printable ASCII are garbage.
 //!
 //! Invariants:
 //! - [`GcsFramer::next_event`] never panics, whatever the input (proptest and the
@@ -17,7 +19,7 @@
 //!   honoured so the framer stays in step.
 //! - Empty lines carry no GCS meaning and are skipped.
 
-use crate::serial::line::{LineEvent, LineSplitter};
+use crate::serial::line::{CodePage, LineEvent, LineSplitter};
 
 /// Longest line accepted, in bytes (GCS replies are far shorter; `HLP?` lines
 /// stay under 100).
@@ -76,7 +78,7 @@ impl GcsFramer {
     /// An empty framer.
     pub fn new() -> Self {
         Self {
-            lines: LineSplitter::new(MAX_LINE),
+            lines: LineSplitter::with_code_page(MAX_LINE, CodePage::Cp1252Symbols),
             current: Vec::new(),
             corrupt: false,
         }

@@ -50,7 +50,7 @@ pub mod error;
 pub mod framer;
 
 pub use command::{AxisId, Command, Query};
-pub use driver::{GcsConfig, GcsDriver};
+pub use driver::{ControllerSetup, GcsConfig, GcsDriver};
 pub use error::{GcsError, GcsErrorCode};
 pub use framer::{FrameError, GcsEvent, GcsFramer};
 
