@@ -180,7 +180,7 @@ async fn auto_zero_waits_for_the_controller_to_report_completion() {
         .query(&AtzQuery::one(AxisId::new("1").unwrap()))
         .await
         .unwrap();
-    assert_eq!(done[0].1, true);
+    assert!(done[0].1, "ATZ? says done");
 }
 
 /// Point 4: the E-517 powers up OFFLINE; without `ONL` the mirror never moves.
