@@ -24,6 +24,18 @@ fn fd(id: u16) -> CanFrame {
 
 const SENTINEL: u16 = 0x7FF;
 
+/// How long a frame that must arrive may take, even on a loaded guest's vcan.
+const DEADLINE: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// The next frame of socket `name`; a frame that never comes fails the test
+/// with what was awaited instead of hanging it.
+async fn next<B: CanBus>(bus: &mut B, name: &str) -> CanFrame {
+    match tokio::time::timeout(DEADLINE, bus.recv()).await {
+        Ok(frame) => frame.unwrap_or_else(|e| panic!("socket `{name}`: {e}")),
+        Err(_) => panic!("socket `{name}`: no frame within {DEADLINE:?} (a frame was dropped?)"),
+    }
+}
+
 async fn conformance(selector: &str) {
     let sel: Selector = selector.parse().unwrap();
     let open = |o: OpenOptions| -> AnyCanBus { sel.open_can(&o).unwrap() };
@@ -36,17 +48,17 @@ async fn conformance(selector: &str) {
         ..OpenOptions::fd()
     });
     a.send(&classic(0x100, 1)).await.unwrap();
-    assert_eq!(b.recv().await.unwrap(), classic(0x100, 1));
-    assert_eq!(own.recv().await.unwrap(), classic(0x100, 1));
+    assert_eq!(next(&mut b, "b").await, classic(0x100, 1));
+    assert_eq!(next(&mut own, "own").await, classic(0x100, 1));
     own.send(&classic(0x101, 2)).await.unwrap();
-    assert_eq!(own.recv().await.unwrap(), classic(0x101, 2));
-    assert_eq!(a.recv().await.unwrap(), classic(0x101, 2));
-    assert_eq!(b.recv().await.unwrap(), classic(0x101, 2));
+    assert_eq!(next(&mut own, "own").await, classic(0x101, 2));
+    assert_eq!(next(&mut a, "a").await, classic(0x101, 2));
+    assert_eq!(next(&mut b, "b").await, classic(0x101, 2));
     a.send(&classic(SENTINEL, 3)).await.unwrap();
-    assert_eq!(b.recv().await.unwrap(), classic(SENTINEL, 3));
+    assert_eq!(next(&mut b, "b").await, classic(SENTINEL, 3));
     own.send(&classic(SENTINEL, 4)).await.unwrap();
     // `a` never got its own 0x100 or sentinel: the next frame is own's sentinel.
-    assert_eq!(a.recv().await.unwrap(), classic(SENTINEL, 4));
+    assert_eq!(next(&mut a, "a").await, classic(SENTINEL, 4));
     drop((own, b));
 
     // Filters: function code 0x180 of any node, plus the sentinel; and inverted.
@@ -68,15 +80,15 @@ async fn conformance(selector: &str) {
         .await
         .unwrap();
     a.send(&classic(SENTINEL, 9)).await.unwrap();
-    assert_eq!(f.recv().await.unwrap(), classic(0x190, 6));
-    assert_eq!(f.recv().await.unwrap(), classic(SENTINEL, 9));
-    assert_eq!(inv.recv().await.unwrap(), classic(0x290, 5));
-    assert_eq!(inv.recv().await.unwrap(), classic(0x190, 6));
+    assert_eq!(next(&mut f, "f").await, classic(0x190, 6));
+    assert_eq!(next(&mut f, "f").await, classic(SENTINEL, 9));
+    assert_eq!(next(&mut inv, "inv").await, classic(0x290, 5));
+    assert_eq!(next(&mut inv, "inv").await, classic(0x190, 6));
     assert_eq!(
-        inv.recv().await.unwrap(),
+        next(&mut inv, "inv").await,
         CanFrame::classic(CanId::Extended(0x190), &[8]).unwrap()
     );
-    assert_eq!(inv.recv().await.unwrap(), classic(SENTINEL, 9));
+    assert_eq!(next(&mut inv, "inv").await, classic(SENTINEL, 9));
     // Replacing filters at run time.
     f.set_filters(&[
         CanFilter::standard_exact(0x290),
@@ -85,7 +97,7 @@ async fn conformance(selector: &str) {
     .unwrap();
     a.send(&classic(0x190, 10)).await.unwrap();
     a.send(&classic(0x290, 11)).await.unwrap();
-    assert_eq!(f.recv().await.unwrap(), classic(0x290, 11));
+    assert_eq!(next(&mut f, "f").await, classic(0x290, 11));
     drop((f, inv));
 
     // FD frames reach FD sockets only; a classic socket cannot send them.
@@ -93,11 +105,11 @@ async fn conformance(selector: &str) {
     let mut d = open(OpenOptions::fd());
     a.send(&fd(0x190)).await.unwrap();
     a.send(&classic(SENTINEL, 12)).await.unwrap();
-    let got = d.recv().await.unwrap();
+    let got = next(&mut d, "d").await;
     assert_eq!(got, fd(0x190));
     assert!(got.is_fd() && got.is_brs());
-    assert_eq!(d.recv().await.unwrap(), classic(SENTINEL, 12));
-    assert_eq!(c.recv().await.unwrap(), classic(SENTINEL, 12));
+    assert_eq!(next(&mut d, "d").await, classic(SENTINEL, 12));
+    assert_eq!(next(&mut c, "c").await, classic(SENTINEL, 12));
     let err = c.send(&fd(0x191)).await.unwrap_err();
     assert_eq!(err.kind(), ErrorKind::InvalidInput, "{err}");
 }

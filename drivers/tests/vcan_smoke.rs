@@ -14,10 +14,10 @@
 //! "Not received" is proven by order, not by waiting: vcan delivers the frames
 //! of one sender in order, so after sending the frame that must be dropped and
 //! then a marker that must pass, the receiver's next frame has to be the
-//! marker. A short read timeout (a socket option) then checks that nothing
-//! else is queued.
+//! marker. A closing marker, sent last, then has to be every receiver's next
+//! frame: nothing else was queued (no silence is waited for, which a slow
+//! guest could fake).
 
-use std::io;
 use std::sync::{Mutex, MutexGuard, PoisonError};
 use std::time::Duration;
 
@@ -29,8 +29,6 @@ use socketcan::{
 
 /// How long a read may block when a frame is expected (only reached on failure).
 const EXPECTED_WITHIN: Duration = Duration::from_secs(5);
-/// How long a read waits to confirm that nothing more is queued.
-const NOTHING_WITHIN: Duration = Duration::from_millis(100);
 
 /// The tests share the two buses; each one holds this while it uses them so
 /// frames of one test never reach another test's receivers.
@@ -93,24 +91,21 @@ fn assert_same_classic(got: &CanFrame, want: &CanFrame) {
     );
 }
 
-/// Asserts that no further frame is queued on `socket`.
-fn assert_nothing_more<S: Socket>(socket: &S, what: &str)
-where
-    S::FrameType: std::fmt::Debug,
-{
-    socket
-        .set_read_timeout(NOTHING_WITHIN)
-        .expect("SO_RCVTIMEO on a CAN socket");
-    match socket.read_frame() {
-        Ok(frame) => panic!("{what}: unexpected frame {frame:?}"),
-        Err(e) => assert!(
-            matches!(
-                e.kind(),
-                io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
-            ),
-            "{what}: expected a read timeout, got {e}"
-        ),
-    }
+/// The closing marker of a test: sent last on a bus, it must be the next
+/// frame every receiver reads (sockets keep order), which shows that nothing
+/// more was queued without waiting for a silence that a slow guest could fake.
+fn closing(id: u16) -> CanFrame {
+    classic(std_id(id), &[0xC1, 0x05, 0xED])
+}
+
+/// `rx`'s next frame is the closing marker `id`: nothing else was queued before it.
+fn assert_closing_next(rx: &CanSocket, id: u16, what: &str) {
+    let got = read_classic(rx);
+    assert_eq!(
+        (got.id_word(), got.data()),
+        (closing(id).id_word(), closing(id).data()),
+        "{what}: {got:?} was queued before the closing marker"
+    );
 }
 
 #[test]
@@ -136,7 +131,9 @@ fn classic_frames_arrive_intact() {
     }
     assert!(got[3].is_remote_frame(), "RTR flag lost: {:?}", got[3]);
     assert_eq!(got[3].dlc(), 4, "remote frame DLC changed");
-    assert_nothing_more(&rx, "vcan0 after the classic frames");
+    tx.write_frame(&closing(0x7EE))
+        .expect("write the closing marker");
+    assert_closing_next(&rx, 0x7EE, "vcan0 after the classic frames");
 }
 
 #[test]
@@ -184,9 +181,19 @@ fn fd_frames_arrive_intact_and_skip_classic_sockets() {
     }
     // A classic socket must not be handed FD frames: its first frame is the marker.
     assert_same_classic(&read_classic(&rx_classic), &marker);
-    assert_nothing_more(&rx_fd, "FD socket on vcan0");
-    assert_nothing_more(
+    tx.write_frame(&closing(0x7EE))
+        .expect("write the closing marker via the FD socket");
+    match read_any(&rx_fd) {
+        CanAnyFrame::Normal(got) => assert_eq!(
+            (got.id_word(), got.data()),
+            (closing(0x7EE).id_word(), closing(0x7EE).data()),
+            "FD socket on vcan0: {got:?} was queued before the closing marker"
+        ),
+        other => panic!("FD socket on vcan0: {other:?} was queued before the closing marker"),
+    }
+    assert_closing_next(
         &rx_classic,
+        0x7EE,
         "classic socket on vcan0 (FD frames must not reach it)",
     );
 }
@@ -220,7 +227,14 @@ fn id_mask_filter_drops_frames_outside_it() {
     // ... but the filtered socket gets exactly the two inside the filter, in order.
     assert_same_classic(&read_classic(&filtered), &inside_first);
     assert_same_classic(&read_classic(&filtered), &inside_marker);
-    assert_nothing_more(&filtered, "filtered socket (frames outside the filter)");
+    // The closing marker passes the filter (0x12E is inside it).
+    tx.write_frame(&closing(0x12E))
+        .expect("write the closing marker");
+    assert_closing_next(
+        &filtered,
+        0x12E,
+        "filtered socket (frames outside the filter)",
+    );
 }
 
 #[test]
@@ -238,6 +252,8 @@ fn vcan1_is_a_separate_bus() {
 
     assert_same_classic(&read_classic(&rx1), &on_vcan1);
     assert_same_classic(&read_classic(&rx0), &marker_vcan0);
-    assert_nothing_more(&rx0, "vcan0 (a vcan1 frame leaked)");
-    assert_nothing_more(&rx1, "vcan1 (a vcan0 frame leaked)");
+    tx0.write_frame(&closing(0x7EE)).expect("write to vcan0");
+    tx1.write_frame(&closing(0x7EE)).expect("write to vcan1");
+    assert_closing_next(&rx0, 0x7EE, "vcan0 (a vcan1 frame leaked)");
+    assert_closing_next(&rx1, 0x7EE, "vcan1 (a vcan0 frame leaked)");
 }
