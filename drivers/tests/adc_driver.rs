@@ -7,6 +7,7 @@ mod can_peer;
 use std::time::Duration;
 
 use bpc_drivers::adc::codec::{DecimatedPart, Part, StreamFrame, cmd, flags, state};
+use bpc_drivers::adc::driver::ReadProgress;
 use bpc_drivers::adc::{AdcDriver, AdcMode};
 use bpc_drivers::can::link::{LinkConfig, Presence};
 use bpc_drivers::can::node::{DeviceErrorCode, Emergency, NodeId, Sync, emcy};
@@ -219,6 +220,51 @@ async fn sequence_gaps_are_counted_and_both_sides_kept() {
     assert_eq!((c.first_index, c.gap_before), (116, 0));
     let s = driver.stats();
     assert_eq!((s.gaps, s.missing_samples, s.duplicates), (1, 8, 1));
+}
+
+/// How far the host has read, as another task sees it: a new stream at every
+/// START (and at the driver's own restart of a reset board), the indices read
+/// since then with gaps passed over, and whether the board streams.
+#[tokio::test(start_paused = true)]
+async fn read_progress_is_watched_per_stream() {
+    let (_bus, mut driver, mut peer) = setup("adc-read-progress");
+    let mut reads = driver.watch_reads();
+    assert_eq!(*reads.borrow_and_update(), ReadProgress::default());
+    start(&mut driver, &mut peer).await;
+    assert!(reads.has_changed().unwrap());
+    let p = *reads.borrow_and_update();
+    assert_eq!((p.starts, p.streaming, p.indices_read()), (1, true, 0));
+    peer.heartbeat(state::STREAMING, 0);
+    peer.send(&stream(0, 100, 4));
+    // Frame 1 lost: its samples count as passed.
+    peer.send(&stream(2, 108, 4));
+    driver.next_block().await.unwrap();
+    assert_eq!(reads.borrow_and_update().indices_read(), 4);
+    driver.next_block().await.unwrap();
+    let p = *reads.borrow_and_update();
+    assert_eq!((p.first_index, p.end_index), (Some(100), 112));
+    assert_eq!(p.indices_read(), 12);
+    let (r, _) = tokio::join!(driver.stop(), peer.answer(cmd::STOP, [0; 6]));
+    r.unwrap();
+    let p = *reads.borrow_and_update();
+    assert_eq!((p.starts, p.streaming, p.indices_read()), (1, false, 12));
+    // A second stream starts from nothing read.
+    let (r, _) = tokio::join!(driver.start(), peer.answer(cmd::START, [0; 6]));
+    r.unwrap();
+    let p = *reads.borrow_and_update();
+    assert_eq!((p.starts, p.streaming, p.first_index), (2, true, None));
+    // The board resets: the driver restarts the stream, which is a new one.
+    let (blk, _) = tokio::join!(driver.next_block(), async {
+        peer.heartbeat(0, 0);
+        peer.heartbeat(state::STOPPED, 0);
+        peer.answer(cmd::CONFIGURE, [0; 6]).await;
+        peer.answer(cmd::SET_MODE, [0; 6]).await;
+        peer.answer(cmd::START, [0; 6]).await;
+        peer.send(&stream(0, 0, 4));
+    });
+    assert_eq!(blk.unwrap().first_index, 0);
+    let p = *reads.borrow_and_update();
+    assert_eq!((p.starts, p.first_index, p.end_index), (3, Some(0), 4));
 }
 
 #[tokio::test(start_paused = true)]

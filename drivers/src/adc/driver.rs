@@ -7,9 +7,15 @@
 //! configuration, mode and START, so a reset board resumes by itself. Each
 //! reconnect is counted in [`LinkStats::reconnects`].
 //!
+//! How far the host has read the stream can be watched from another task
+//! ([`AdcDriver::watch_reads`], a [`ReadProgress`] per START): a SYNC master
+//! that paces a lockstep bench grants samples no faster than they are read.
+//!
 //! The socket must be opened with FD for the FD stream modes.
 
 use std::collections::VecDeque;
+
+use tokio::sync::watch;
 
 use super::codec::{self, AdcMessage, AdcMode, Configure, SetMode, Start, Status, Stop, state};
 use super::stream::{Chunk, DecimatedPairer, Reassembler};
@@ -22,6 +28,32 @@ use crate::stats::LinkStats;
 /// Emergencies kept for [`AdcDriver::take_emergencies`]; older ones are dropped.
 pub const EMERGENCY_LOG_LEN: usize = 64;
 
+/// How far the host has read a board's stream since the stream last
+/// started, as [`AdcDriver::watch_reads`] publishes it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ReadProgress {
+    /// Streams started since the driver was created: one more at every
+    /// START, the driver's own restarts after a board reset included (a new
+    /// stream, whose indices may start over).
+    pub starts: u64,
+    /// Whether the board streams (started, not stopped).
+    pub streaming: bool,
+    /// Board index of the first sample read since the last start (`None`
+    /// before the first block).
+    pub first_index: Option<u64>,
+    /// Board index one stride past the last sample read since the last start
+    /// (gaps included: a lost sample counts as passed); 0 before the first block.
+    pub end_index: u64,
+}
+
+impl ReadProgress {
+    /// Board indices read (or passed over as gaps) since the last start.
+    pub fn indices_read(&self) -> u64 {
+        self.first_index
+            .map_or(0, |f| self.end_index.saturating_sub(f))
+    }
+}
+
 /// Driver of one quadrant ADC board.
 #[derive(Debug)]
 pub struct AdcDriver<B> {
@@ -32,6 +64,7 @@ pub struct AdcDriver<B> {
     config: Option<Configure>,
     streaming: bool,
     emergencies: VecDeque<Emergency>,
+    reads: Option<watch::Sender<ReadProgress>>,
 }
 
 impl<B: CanBus> AdcDriver<B> {
@@ -45,7 +78,39 @@ impl<B: CanBus> AdcDriver<B> {
             config: None,
             streaming: false,
             emergencies: VecDeque::new(),
+            reads: None,
         })
+    }
+
+    /// Watch how far the host reads the stream: the receiver sees a new
+    /// [`ReadProgress`] at every START and STOP and after every block
+    /// [`next_block`](QuadrantAdc::next_block) returns.
+    pub fn watch_reads(&mut self) -> watch::Receiver<ReadProgress> {
+        let streaming = self.streaming;
+        self.reads
+            .get_or_insert_with(|| {
+                watch::Sender::new(ReadProgress {
+                    streaming,
+                    ..ReadProgress::default()
+                })
+            })
+            .subscribe()
+    }
+
+    fn publish(&self, f: impl FnOnce(&mut ReadProgress)) {
+        if let Some(tx) = &self.reads {
+            tx.send_modify(f);
+        }
+    }
+
+    fn publish_start(&self) {
+        self.publish(|p| {
+            *p = ReadProgress {
+                starts: p.starts + 1,
+                streaming: true,
+                ..ReadProgress::default()
+            }
+        });
     }
 
     /// The bus the driver talks on (e.g. a [`Recorder`](crate::can::candump::Recorder),
@@ -127,8 +192,20 @@ impl<B: CanBus> AdcDriver<B> {
             self.client.call(&SetMode(self.mode)).await?;
             self.client.call(&Start).await?;
             self.reassembler.on_start();
+            self.publish_start();
         }
         Ok(())
+    }
+
+    /// Publish a block about to be returned.
+    fn published(&self, b: &SampleBlock) {
+        let end = b
+            .first_index
+            .saturating_add(b.samples.len() as u64 * self.reassembler.stride());
+        self.publish(|p| {
+            p.first_index.get_or_insert(b.first_index);
+            p.end_index = p.end_index.max(end);
+        });
     }
 
     fn reference_index(&self) -> u64 {
@@ -164,12 +241,14 @@ impl<B: CanBus> QuadrantAdc for AdcDriver<B> {
         self.streaming = true;
         self.reassembler.on_start();
         self.pairer.reset();
+        self.publish_start();
         Ok(())
     }
 
     async fn stop(&mut self) -> Result<(), NodeError> {
         self.client.call(&Stop).await?;
         self.streaming = false;
+        self.publish(|p| p.streaming = false);
         Ok(())
     }
 
@@ -191,6 +270,7 @@ impl<B: CanBus> QuadrantAdc for AdcDriver<B> {
             match codec::decode(&frame) {
                 Ok(AdcMessage::Stream(_, f)) if !decimated => {
                     if let Some(b) = self.reassembler.push(Chunk::from(&f), stats) {
+                        self.published(&b);
                         return Ok(b);
                     }
                 }
@@ -203,6 +283,7 @@ impl<B: CanBus> QuadrantAdc for AdcDriver<B> {
                             samples: &[s],
                         };
                         if let Some(b) = self.reassembler.push(chunk, stats) {
+                            self.published(&b);
                             return Ok(b);
                         }
                     }
