@@ -527,17 +527,16 @@ impl<B: CanBus> NodeClient<B> {
     /// Process every frame that is already waiting, without blocking, then
     /// check the heartbeat deadline. Board frames go to the backlog.
     pub async fn drain_ready(&mut self) -> Result<(), NodeError> {
-        loop {
-            // An elapsed deadline still polls `recv` once first: ready frames
-            // come out, an empty socket gives `Elapsed`.
-            match tokio::time::timeout_at(Instant::now(), self.bus.recv()).await {
-                Err(_elapsed) => break,
-                Ok(Err(e)) => {
+        // `recv` polled once per frame, no timer: a zero deadline would wait
+        // for the timer's next tick, a millisecond per setpoint in real time.
+        while let Some(r) = super::recv_ready(&mut self.bus) {
+            match r {
+                Err(e) => {
                     if let Some(err) = self.bus_failure(e) {
                         return Err(err);
                     }
                 }
-                Ok(Ok(frame)) => {
+                Ok(frame) => {
                     if let Incoming::Node(f) = self.link.on_frame(&frame, Instant::now()) {
                         self.keep(f);
                     }

@@ -150,6 +150,18 @@ pub trait CanBus: Send {
     fn bus_name(&self) -> &str;
 }
 
+/// A frame already waiting on `bus`, taken without waiting: `recv` polled
+/// once, with no timer (a zero deadline would still wait for the timer's next
+/// tick, up to a millisecond of real time). `None` when nothing is waiting.
+pub fn recv_ready<B: CanBus>(bus: &mut B) -> Option<Result<CanFrame, CanError>> {
+    let recv = std::pin::pin!(bus.recv());
+    let mut cx = std::task::Context::from_waker(std::task::Waker::noop());
+    match recv.poll(&mut cx) {
+        std::task::Poll::Ready(r) => Some(r),
+        std::task::Poll::Pending => None,
+    }
+}
+
 /// A socket on either transport, as opened from a [`Selector`](crate::selector::Selector).
 #[derive(Debug)]
 pub enum AnyCanBus {
