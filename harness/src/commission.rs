@@ -47,7 +47,7 @@ use crate::measure::acceptance::{
 };
 use crate::procedure::{Check, Procedure};
 use crate::results::{StepTime, write_json, write_junit};
-use crate::rig::Rig;
+use crate::rig::{PacedStage, Rig};
 use crate::run_dir::{RunDir, RunDirError, sha256_hex};
 use crate::verdict::{Location, Outcome, Verdict, overall};
 
@@ -155,7 +155,7 @@ pub async fn calibrate(
         .await
         .map_err(|e| CalibrationError::device("PSD calibration", "PSD board", e))?;
     let psd_cal: PsdCalibration = calibrate_psd(
-        &mut rig.stage,
+        &mut PacedStage::new(&mut rig.stage, rig.pacer.as_ref()),
         &mut rig.psd,
         &PsdPlan {
             positions_m: c.psd.positions_m.clone(),
@@ -411,8 +411,9 @@ pub struct RunInputs {
     pub procedure_text: String,
     /// The bench file's text (stored, hashed).
     pub bench_text: String,
-    /// Seed of the embedded virtual bench.
-    pub seed: u64,
+    /// Seed of the embedded virtual bench (`None` for a served bench: the
+    /// server's own).
+    pub seed: Option<u64>,
     /// The corrector designs of the servo.
     pub correctors: CorrectorSet,
     /// The IMC-input requirement curves (ASD), one per DOF.
@@ -434,8 +435,13 @@ pub struct RunInfo {
     pub bench: String,
     /// SHA-256 of `bench.toml`.
     pub bench_sha256: String,
-    /// Seed of the embedded virtual bench.
-    pub seed: u64,
+    /// Seed of the embedded virtual bench; absent for a served bench (its
+    /// seed is the server's).
+    pub seed: Option<u64>,
+    /// Where the devices were: the embedded virtual bench, or the CAN bus and
+    /// the stage device of a served one.
+    #[serde(default)]
+    pub rig: String,
     /// Start, seconds since the Unix epoch.
     pub started_unix_s: f64,
     /// The devices: `(board, model serial firmware)`.
@@ -540,6 +546,7 @@ pub async fn run(
         bench: rig.bench.name.clone(),
         bench_sha256: sha256_hex(&inputs.bench_text),
         seed: inputs.seed,
+        rig: rig.location.clone(),
         started_unix_s: now_unix_s(),
         devices: rig.identities.boards.clone(),
         curves_source: inputs.curves_source.clone(),
@@ -661,17 +668,24 @@ async fn run_steps(
         ],
         metadata: vec![(
             "bpc-commission".into(),
-            vec![
-                ("procedure".into(), procedure.name.clone()),
+            [
+                ("procedure".to_string(), procedure.name.clone()),
                 ("bench".into(), bench_name.clone()),
-                ("seed".into(), inputs.seed.to_string()),
-            ],
+            ]
+            .into_iter()
+            .chain(inputs.seed.map(|s| ("seed".to_string(), s.to_string())))
+            .collect(),
         )],
     };
     let a = &procedure.accept;
     progress.doing(&format!(
-        "closed loop, locked: recording {} s (in-loop error, PSD witness, true beam)",
-        a.closed_loop_s
+        "closed loop, locked: recording {} s (in-loop error, PSD witness{})",
+        a.closed_loop_s,
+        if rig.virtual_bench.is_some() {
+            ", true beam"
+        } else {
+            ""
+        }
     ));
     let closed_rec = accept::record(
         rig,

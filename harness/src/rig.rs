@@ -2,13 +2,28 @@
 //! opened on one CAN bus (plus the stage's serial link), and for the embedded
 //! virtual bench the handle that starts, commands and stops it.
 //!
-//! The embedded bench runs in-process on the caller's runtime, which for a
-//! deterministic run is a tokio runtime on a paused clock: calibrations use
-//! free-running streams on that clock (timed mode), the loop measurements and
-//! the acceptance runs switch the bench to lockstep (one plant sample per
-//! SYNC), so the loop has exactly one sample of delay. The same run is a pure
-//! function of the bench file, the seed and the procedure.
+//! Two benches:
+//! - **embedded** ([`Rig::start_virtual`]): the virtual bench in-process on
+//!   the caller's runtime, which for a deterministic run is a tokio runtime
+//!   on a paused clock: calibrations use free-running streams on that clock
+//!   (timed mode), the loop measurements and the acceptance runs switch the
+//!   bench to lockstep (one plant sample per SYNC), so the loop has exactly
+//!   one sample of delay. The same run is a pure function of the bench file,
+//!   the seed and the procedure.
+//! - **served** ([`Rig::connect`]): `bpc sim serve` in another process, on a
+//!   CAN bus (kernel SocketCAN) and a pseudo-terminal for the stage, in real
+//!   time. It runs in lockstep from the start, so during the calibrations a
+//!   [`Pacer`] grants its samples as the free-running streams are read and
+//!   lets its clock run while the stage moves ([`PacedStage`]); the loop then
+//!   continues from the pacer's last SYNC. There is no truth tap.
+//!
+//! Both are set up by the same code (identify, ADC boards free-running at the
+//! plant rate, mirrors parked at their zeros), and the rig hands the clock to
+//! the loop the same way ([`Rig::lockstep_clock`]).
 
+pub mod pacer;
+
+use std::path::Path;
 use std::time::Duration;
 
 use bpc_drivers::adc::codec::AdcMode;
@@ -19,8 +34,9 @@ use bpc_drivers::can::{AnyCanBus, LoopbackSocket, OpenOptions};
 use bpc_drivers::dac::codec::DacAxis;
 use bpc_drivers::dac::driver::{DacConfig, DacDriver};
 use bpc_drivers::device::{AdcConfig, Identity, QuadrantAdc};
-use bpc_drivers::serial::{BoxedStream, OnceConnector};
-use bpc_drivers::shot::ShotDriver;
+use bpc_drivers::selector::Selector;
+use bpc_drivers::serial::{BoxedStream, OnceConnector, open_serial};
+use bpc_drivers::shot::{ShotConfig, ShotDriver};
 use bpc_sim::bench::Bench;
 use bpc_sim::plant::PlantConfig;
 use bpc_sim::virtual_bench::shell::{
@@ -32,6 +48,16 @@ use bpc_sim::virtual_bench::{
 use tokio::sync::{mpsc, oneshot};
 
 use crate::calibration::{CalibrationError, CalibrationGeometry};
+pub use pacer::{PacedStage, Pacer, PacerConfig, PacerStats};
+
+const STEP: &str = "set-up";
+
+/// Baud rate of the stage's serial line (a pseudo-terminal ignores it).
+const SHOT_BAUD: u32 = 38_400;
+
+/// Request deadline on a served bench: real sockets, and a bench process that
+/// may share one CPU with the host.
+pub const SERVED_REQUEST_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Host link settings: the virtual bench's heartbeats follow its virtual
 /// time, which stands still between SYNCs in lockstep, so heartbeat
@@ -96,8 +122,15 @@ pub struct Rig {
     pub stage: ShotDriver<OnceConnector>,
     /// The embedded virtual bench, when it runs.
     pub virtual_bench: Option<VirtualBenchHandle>,
+    /// The SYNC master of a served lockstep bench during the calibrations
+    /// ([`Rig::connect`]); gone once the loop has the clock
+    /// ([`Rig::lockstep_clock`]).
+    pub pacer: Option<Pacer>,
     /// Device identities.
     pub identities: Identities,
+    /// Where the devices are, for the run's record: the embedded virtual
+    /// bench, or the CAN bus and stage device of a served one.
+    pub location: String,
 }
 
 impl Rig {
@@ -139,7 +172,6 @@ impl Rig {
         seed: u64,
         bus: &str,
     ) -> Result<Rig, CalibrationError> {
-        const STEP: &str = "set-up";
         let vb = VirtualBench::new(
             &bench,
             BenchOptions {
@@ -164,16 +196,112 @@ impl Rig {
             stop_rx,
             ctl_rx,
         ));
-        let open = || AnyCanBus::Loopback(LoopbackSocket::open(bus, &OpenOptions::fd()));
-        let link = link_config();
-        let adc = |node| {
-            AdcDriver::new(open(), node, link)
+        let mut open = || {
+            Ok(AnyCanBus::Loopback(LoopbackSocket::open(
+                bus,
+                &OpenOptions::fd(),
+            )))
+        };
+        let mut rig = Rig::open(
+            bench,
+            &plant,
+            &mut open,
+            link_config(),
+            Box::new(shot_host),
+            stage_driver_config(&plant.stage),
+            false,
+            format!("embedded virtual bench (in-process bus loopback:{bus})"),
+        )
+        .await?;
+        rig.virtual_bench = Some(VirtualBenchHandle { stop, ctl, shell });
+        Ok(rig)
+    }
+
+    /// Connect to a bench served in another process (`bpc sim serve --bus
+    /// CAN --serial-dir DIR`): every board on the CAN bus `can`, the stage on
+    /// its serial device `stage_device` (`DIR/stage-shot`), set up as
+    /// [`start_virtual`](Rig::start_virtual) sets up the embedded bench
+    /// (boards stopped first, in case an earlier session left them
+    /// streaming). `bench` must be the file the bench was served from: the
+    /// calibrations take its geometry and plant data. The served bench runs
+    /// in lockstep, so a [`Pacer`] grants its time during the calibrations.
+    /// Real sockets: the runtime's clock must not be paused.
+    pub async fn connect(
+        bench: Bench,
+        can: &Selector,
+        stage_device: &Path,
+    ) -> Result<Rig, CalibrationError> {
+        let plant = bench.plant.clone().ok_or_else(|| {
+            CalibrationError::measurement(
+                STEP,
+                format!(
+                    "bench `{}` has no [plant] section: the piezo rails, the PSD path and the stage are needed",
+                    bench.name
+                ),
+            )
+        })?;
+        let mut open = || {
+            can.open_can(&OpenOptions::fd()).map_err(|e| {
+                CalibrationError::measurement(STEP, format!("opening the CAN bus {can}: {e}"))
+            })
+        };
+        let path = stage_device.display().to_string();
+        let stage = open_serial(&path, SHOT_BAUD).map_err(|e| {
+            CalibrationError::measurement(STEP, format!("opening the stage's serial device: {e}"))
+        })?;
+        let stage_config = ShotConfig {
+            request_timeout: SERVED_REQUEST_TIMEOUT,
+            ..stage_driver_config(&plant.stage)
+        };
+        let link = LinkConfig {
+            request_timeout: SERVED_REQUEST_TIMEOUT,
+            ..link_config()
+        };
+        let location = format!("served bench: CAN bus {can}, stage {path}");
+        let mut rig = Rig::open(
+            bench,
+            &plant,
+            &mut open,
+            link,
+            stage,
+            stage_config,
+            true,
+            location,
+        )
+        .await?;
+        let reads = [
+            rig.nf.watch_reads(),
+            rig.ff.watch_reads(),
+            rig.psd.watch_reads(),
+        ];
+        let pacer = Pacer::spawn(open()?, reads, 1, PacerConfig::for_rate(plant.rate_hz))
+            .map_err(|e| CalibrationError::measurement(STEP, format!("the SYNC pacer: {e}")))?;
+        rig.pacer = Some(pacer);
+        Ok(rig)
+    }
+
+    /// Open every driver (sockets from `open`), identify the boards, set the
+    /// ADC boards to free-running at the plant rate (stopped first when
+    /// `stop_first`), and park the mirrors at their zeros.
+    #[allow(clippy::too_many_arguments)]
+    async fn open(
+        bench: Bench,
+        plant: &PlantConfig,
+        open: &mut dyn FnMut() -> Result<AnyCanBus, CalibrationError>,
+        link: LinkConfig,
+        stage: BoxedStream,
+        stage_config: ShotConfig,
+        stop_first: bool,
+        location: String,
+    ) -> Result<Rig, CalibrationError> {
+        let mut adc = |node| {
+            AdcDriver::new(open()?, node, link)
                 .map_err(|e| CalibrationError::device(STEP, "ADC board", e))
         };
         let (mut nf, mut ff, mut psd) = (adc(NodeId::NF)?, adc(NodeId::FF)?, adc(NodeId::PSD)?);
         let axes = [plant.pzt1.x, plant.pzt1.y, plant.pzt2.x, plant.pzt2.y];
         let mut dac = DacDriver::new(
-            open(),
+            open()?,
             NodeId::DAC,
             DacConfig {
                 link,
@@ -182,11 +310,8 @@ impl Rig {
             },
         )
         .map_err(|e| CalibrationError::device(STEP, "piezo DAC", e))?;
-        let stage = ShotDriver::new(
-            OnceConnector::new(Box::new(shot_host)),
-            stage_driver_config(&plant.stage),
-        )
-        .map_err(|e| CalibrationError::device(STEP, "stage", e))?;
+        let stage = ShotDriver::new(OnceConnector::new(stage), stage_config)
+            .map_err(|e| CalibrationError::device(STEP, "stage", e))?;
         let mut boards = Vec::new();
         for (name, b) in [("NF", &mut nf), ("FF", &mut ff), ("PSD", &mut psd)] {
             let id = b
@@ -194,6 +319,11 @@ impl Rig {
                 .await
                 .map_err(|e| CalibrationError::device(STEP, "ADC board", e))?;
             boards.push((name.to_string(), describe(&id)));
+            if stop_first {
+                b.stop()
+                    .await
+                    .map_err(|e| CalibrationError::device(STEP, "ADC board", e))?;
+            }
             b.configure(AdcConfig {
                 rate_hz: plant.rate_hz,
                 gain: 0,
@@ -223,12 +353,14 @@ impl Rig {
             psd,
             dac,
             stage,
-            virtual_bench: Some(VirtualBenchHandle { stop, ctl, shell }),
+            virtual_bench: None,
+            pacer: None,
             identities: Identities { boards },
+            location,
         })
     }
 
-    /// Switch the embedded bench's clock (no-op for a real bench).
+    /// Switch the embedded bench's clock (no-op for a served or real bench).
     pub async fn set_clock(&self, clock: ClockMode) {
         if let Some(vb) = &self.virtual_bench {
             vb.with(move |b| b.set_clock(clock)).await;
@@ -240,6 +372,24 @@ impl Rig {
     pub async fn next_index(&self) -> Option<u64> {
         let vb = self.virtual_bench.as_ref()?;
         vb.with(|b| b.plant().index() + 1).await
+    }
+
+    /// Give the bench's clock to the lockstep loop: the embedded bench
+    /// switched to lockstep, a served bench's pacer stopped. Returns the
+    /// index of the loop's first SYNC: the embedded plant's next sample, or
+    /// the index after the pacer's last SYNC (and above every setpoint index
+    /// the DAC has taken).
+    pub async fn lockstep_clock(&mut self) -> u64 {
+        if self.virtual_bench.is_some() {
+            self.set_clock(ClockMode::Lockstep).await;
+            return self.next_index().await.unwrap_or(1);
+        }
+        let paced = match self.pacer.take() {
+            Some(p) => p.stop().await.next_index,
+            None => 1,
+        };
+        let dac = self.dac.last_setpoint_index().map_or(1, |i| i + 1);
+        paced.max(dac)
     }
 }
 

@@ -1,11 +1,12 @@
 //! `bpc commission`: the crew's whole run against the embedded virtual bench
-//! (the default) or a bench served over SocketCAN.
+//! (the default) or a bench served over SocketCAN (`--bus`, `--serial-dir`).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context as _;
 use bpc_daq::servo::CorrectorSet;
+use bpc_drivers::selector::Selector;
 use bpc_harness::commission::{self, RunInputs, document};
 use bpc_harness::procedure::{DEFAULT_TOML, Procedure};
 use bpc_harness::report::write_report;
@@ -14,6 +15,7 @@ use bpc_harness::rig::Rig;
 use bpc_harness::run_dir::RunDir;
 use bpc_harness::verdict::{Outcome, Verdict};
 use bpc_sim::bench::{Bench, VIRGO_LAB_TOML};
+use bpc_sim::virtual_bench::SerialPort;
 
 use super::progress::Bar;
 use super::{EXIT_ACCEPTANCE_FAILED, EXIT_ERROR};
@@ -24,8 +26,12 @@ use super::{EXIT_ACCEPTANCE_FAILED, EXIT_ERROR};
 ///
 /// Without options it runs the paper's flow (fixtures/procedures/default.toml) against the
 /// embedded virtual bench of the paper (fixtures/benches/virgo-lab.toml), in lockstep, in
-/// process. It stops at the first failed prerequisite (a calibration or a loop). Exit code 0
-/// when every verdict passes (marginal ones included), 3 when one fails, 1 on an error.
+/// process. With --bus and --serial-dir it runs the same flow against a bench served by
+/// `bpc sim serve --bus BUS --serial-dir DIR` in another process (in lockstep: bpc grants its
+/// samples with SYNC frames), in real time; there is no true beam to judge then, so the
+/// low-frequency accuracy is judged on the worse of the PSD witness and the in-loop error. It
+/// stops at the first failed prerequisite (a calibration or a loop). Exit code 0 when every
+/// verdict passes (marginal ones included), 3 when one fails, 1 on an error.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Directory under which the run directory `<timestamp>/` is created.
@@ -37,12 +43,24 @@ pub struct Args {
     /// Procedure file (TOML). Default: the embedded fixtures/procedures/default.toml.
     #[arg(long)]
     procedure: Option<PathBuf>,
-    /// Bench definition (TOML) of the embedded virtual bench. Default: the paper's bench.
+    /// Bench definition (TOML) of the embedded virtual bench, or with --bus the file the
+    /// served bench was started with (`bpc sim serve --bench`): its geometry and plant data
+    /// are what the calibrations and the loop model take, so it must be the same file.
+    /// Default: the paper's bench (fixtures/benches/virgo-lab.toml, also `sim serve`'s).
     #[arg(long)]
     bench: Option<PathBuf>,
-    /// Seed of the embedded virtual bench (default: the procedure's).
-    #[arg(long)]
+    /// Seed of the embedded virtual bench (default: the procedure's). A served bench has the
+    /// seed it was started with.
+    #[arg(long, conflicts_with = "bus")]
     seed: Option<u64>,
+    /// Run against a served bench on this CAN bus instead of the embedded one:
+    /// socketcan:IFACE (vcan0, can0), the bus `bpc sim serve --bus` was given.
+    #[arg(long, requires = "serial_dir")]
+    bus: Option<Selector>,
+    /// With --bus: the directory `bpc sim serve --serial-dir` links its serial devices in
+    /// (the stage is DIR/stage-shot).
+    #[arg(long, requires = "bus")]
+    serial_dir: Option<PathBuf>,
     /// Corrector designs of the servo (TOML). Default: fixtures/servo/default-correctors.toml.
     #[arg(long)]
     correctors: Option<PathBuf>,
@@ -96,7 +114,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         ),
     };
     let curves = derive_imc([&itf[0], &itf[1], &itf[2], &itf[3]], &bench)?;
-    let seed = args.seed.unwrap_or(procedure.seed);
+    // A served bench's seed is the server's.
+    let seed = match &args.bus {
+        Some(_) => None,
+        None => Some(args.seed.unwrap_or(procedure.seed)),
+    };
     let dir = match &args.run_dir {
         Some(d) => d.clone(),
         None => args.out.join(timestamp()),
@@ -112,16 +134,32 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         curves_source,
     };
     let mut bar = Bar::new(3, args.quiet);
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_time()
-        .start_paused(true)
-        .build()
-        .context("cannot start the async runtime")?;
+    let served = args.bus.clone().zip(args.serial_dir.clone());
+    // The embedded bench runs on a paused clock (deterministic, as fast as the CPU
+    // allows); real sockets need real time.
+    let rt = match served {
+        Some(_) => tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build(),
+        None => tokio::runtime::Builder::new_current_thread()
+            .enable_time()
+            .start_paused(true)
+            .build(),
+    }
+    .context("cannot start the async runtime")?;
     let result = rt.block_on(async {
-        let mut rig = Rig::start_virtual(bench, seed, "bpc-commission").await?;
+        let mut rig = match &served {
+            Some((bus, dir)) => {
+                Rig::connect(bench, bus, &dir.join(SerialPort::Stage.name())).await?
+            }
+            None => Rig::start_virtual(bench, seed.unwrap_or_default(), "bpc-commission").await?,
+        };
         let summary = commission::run(&mut rig, &inputs, &run_dir, &mut bar).await;
         if let Some(vb) = rig.virtual_bench.take() {
             vb.stop().await;
+        }
+        if let Some(p) = rig.pacer.take() {
+            p.stop().await;
         }
         anyhow::Ok(summary?)
     });

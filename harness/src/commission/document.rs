@@ -71,13 +71,20 @@ pub fn build(dir: &RunDir) -> Result<Document, RunDirError> {
             "bench".into(),
             format!("{} (SHA-256 {})", info.bench, &info.bench_sha256[..12]),
         ),
-        ("seed".into(), info.seed.to_string()),
+        (
+            "seed".into(),
+            info.seed
+                .map_or_else(|| "the server's".to_string(), |s| s.to_string()),
+        ),
         ("requirement curves".into(), info.curves_source.clone()),
         (
             "wall time".into(),
             info.wall_s.map_or("-".into(), |s| format!("{s:.1} s")),
         ),
     ];
+    if !info.rig.is_empty() {
+        doc.meta.push(("rig".into(), info.rig.clone()));
+    }
     for (board, id) in &info.devices {
         doc.meta.push((format!("device {board}"), id.clone()));
     }

@@ -1,7 +1,8 @@
-//! Switching a calibrated rig to the lockstep loop: the embedded bench's clock
-//! to lockstep (one plant sample per SYNC), the NF, FF and PSD boards to
-//! sync-triggered single-sample frames, and the servo built from the
-//! calibration. Only this module knows how the loop phases set the rig up.
+//! Switching a calibrated rig to the lockstep loop: the bench's clock to the
+//! loop (the embedded bench switched to lockstep, one plant sample per SYNC; a
+//! served bench's pacer stopped), the NF, FF and PSD boards to sync-triggered
+//! single-sample frames, and the servo built from the calibration. Only this
+//! module knows how the loop phases set the rig up.
 
 use std::time::Duration;
 
@@ -10,7 +11,6 @@ use bpc_drivers::adc::codec::AdcMode;
 use bpc_drivers::can::AnyCanBus;
 use bpc_drivers::device::{AdcConfig, QuadrantAdc};
 use bpc_sim::bench::Bench;
-use bpc_sim::virtual_bench::ClockMode;
 
 use crate::calibration::CalibrationError;
 use crate::closed_loop::{LoopCalibration, LoopStats, servo_config};
@@ -60,15 +60,15 @@ pub fn build_servo(
         .map_err(|e| CalibrationError::measurement(STEP, format!("the servo: {e}")))
 }
 
-/// Put the rig in lockstep: the embedded bench's clock, then the NF, FF and
-/// PSD boards sync-triggered with one sample per frame; NF and FF started,
-/// the PSD left stopped until a record reads it (a board nobody reads fills
-/// its queue with stale samples). Returns the SYNC index of the first loop
-/// period.
+/// Put the rig in lockstep: the bench's clock to the loop
+/// ([`Rig::lockstep_clock`]), then the NF, FF and PSD boards sync-triggered
+/// with one sample per frame; NF and FF started, the PSD left stopped until a
+/// record reads it (a board nobody reads fills its queue with stale samples).
+/// Returns the SYNC index of the first loop period.
 pub async fn enter_lockstep(rig: &mut Rig) -> Result<u64, CalibrationError> {
     const STEP: &str = "loop set-up";
     let rate_hz = rig.plant()?.rate_hz;
-    rig.set_clock(ClockMode::Lockstep).await;
+    let first = rig.lockstep_clock().await;
     for (name, board) in [
         ("NF board", &mut rig.nf),
         ("FF board", &mut rig.ff),
@@ -89,7 +89,7 @@ pub async fn enter_lockstep(rig: &mut Rig) -> Result<u64, CalibrationError> {
             board.start().await.map_err(dev)?;
         }
     }
-    Ok(rig.next_index().await.unwrap_or(1))
+    Ok(first)
 }
 
 /// The lockstep loop over the rig's NF, FF and DAC with `servo`, from SYNC `next_sync`.
