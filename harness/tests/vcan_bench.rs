@@ -17,14 +17,11 @@
 
 mod bench_scenarios;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
-
 use std::time::Duration;
 
 use bench_scenarios::{
-    boards_identify_stream_and_log, lockstep_dac, lockstep_link, lockstep_loop, sync_and_collect,
-    sync_mode,
+    Serve, boards_identify_stream_and_log, lockstep_dac, lockstep_link, lockstep_loop,
+    sync_and_collect, sync_mode,
 };
 use bpc_drivers::adc::driver::AdcDriver;
 use bpc_drivers::can::node::NodeId;
@@ -57,35 +54,8 @@ async fn servo_closes_over_vcan_in_lockstep() {
     );
 }
 
-struct Serve(std::process::Child);
-
-impl Drop for Serve {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 async fn a_second_process_serves_the_bench() {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_bpc"))
-        .args([
-            "sim",
-            "serve",
-            "--bus",
-            &format!("socketcan:{}", iface()),
-            "--seed",
-            "3",
-        ])
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("start bpc sim serve");
-    let stdout = child.stdout.take().unwrap();
-    let _serve = Serve(child);
-    for line in BufReader::new(stdout).lines() {
-        if line.unwrap() == "ready" {
-            break;
-        }
-    }
+    let _serve = Serve::start(&["--bus", &format!("socketcan:{}", iface()), "--seed", "3"]);
     let link = lockstep_link();
     let mut nf = AdcDriver::new(open(), NodeId::NF, link).unwrap();
     let mut ff = AdcDriver::new(open(), NodeId::FF, link).unwrap();

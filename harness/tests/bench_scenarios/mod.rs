@@ -16,6 +16,7 @@ use bpc_drivers::can::node::NodeId;
 use bpc_drivers::can::{AnyCanBus, CanBus};
 use bpc_drivers::dac::driver::{DacConfig, DacDriver};
 use bpc_drivers::device::{AdcConfig, QuadrantAdc, SampleBlock};
+use bpc_drivers::serial::BoxedStream;
 use bpc_drivers::stats::LinkStats;
 use bpc_harness::closed_loop::{
     LockstepPlan, LoopCalibration, LoopStats, run_lockstep, servo_config,
@@ -26,7 +27,7 @@ use bpc_sim::theory::Theory;
 use bpc_sim::virtual_bench::shell::{
     BenchCommand, ShellError, ShellOptions, ShellStats, run_controlled,
 };
-use bpc_sim::virtual_bench::{BenchOptions, ClockMode, PiezoDriver, VirtualBench};
+use bpc_sim::virtual_bench::{BenchOptions, ClockMode, PiezoDriver, SerialPort, VirtualBench};
 use tokio::sync::oneshot;
 
 /// Host link settings for a lockstep bench: the bench's heartbeats follow its
@@ -145,6 +146,16 @@ impl RunningBench {
 
 /// A lockstep virtual bench of the paper's bench (DAC-driven), running on `bus`.
 pub fn lockstep_bench(bus: AnyCanBus, seed: u64) -> RunningBench {
+    serve_lockstep(bus, seed, Vec::new())
+}
+
+/// [`lockstep_bench`] with serial devices on `streams` (the stage on a
+/// pseudo-terminal, as `bpc sim serve --serial-dir` gives it).
+pub fn serve_lockstep(
+    bus: AnyCanBus,
+    seed: u64,
+    streams: Vec<(SerialPort, BoxedStream)>,
+) -> RunningBench {
     let bench = VirtualBench::new(
         &Bench::virgo_lab(),
         BenchOptions {
@@ -159,12 +170,65 @@ pub fn lockstep_bench(bus: AnyCanBus, seed: u64) -> RunningBench {
     let shell = tokio::spawn(run_controlled(
         bench,
         bus,
-        Vec::new(),
+        streams,
         ShellOptions::default(),
         stop_rx,
         commands,
     ));
     RunningBench { stop, ctl, shell }
+}
+
+/// `bpc sim serve` in a second process, killed when dropped.
+pub struct Serve {
+    child: std::process::Child,
+    /// What it announced before `ready`, line by line.
+    pub announced: Vec<String>,
+}
+
+impl Serve {
+    /// Start `bpc sim serve ARGS` and wait until it says `ready` (an event,
+    /// not a delay).
+    pub fn start(args: &[&str]) -> Serve {
+        use std::io::{BufRead, BufReader};
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_bpc"))
+            .args(["sim", "serve"])
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("start bpc sim serve");
+        let stdout = child.stdout.take().unwrap();
+        let mut serve = Serve {
+            child,
+            announced: Vec::new(),
+        };
+        for line in BufReader::new(stdout).lines() {
+            let line = line.expect("bpc sim serve's output");
+            if line == "ready" {
+                return serve;
+            }
+            serve.announced.push(line);
+        }
+        let status = serve.child.wait();
+        panic!(
+            "bpc sim serve ended before `ready` ({status:?}): {:?}",
+            serve.announced
+        );
+    }
+}
+
+impl Serve {
+    /// Stop the server (it is killed) and reap it.
+    pub fn stop(mut self) -> std::io::Result<std::process::ExitStatus> {
+        self.child.kill()?;
+        self.child.wait()
+    }
+}
+
+impl Drop for Serve {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }
 
 /// A lockstep plan: ADC gain 0, `periods` periods from SYNC `first`, and a
