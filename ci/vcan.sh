@@ -29,6 +29,9 @@ VCAN_SUITE=(
   "-p bpc-drivers --features vcan --test can_conformance"
   "-p bpc-drivers --features vcan --test vcan_drivers"
   "-p bpc-harness --features vcan --test vcan_bench"
+  # `bpc commission` against `bpc sim serve`, two processes over vcan0 (the
+  # short procedure: the UML guest has one CPU).
+  "-p bpc-harness --features vcan --test vcan_commission"
   # Runs `bpc sim serve` from target/<profile>/bpc, bpc-harness's binary, which
   # its own build does not produce: it relies on the vcan_bench entry above
   # (building a crate's test targets builds its binaries too). Keep it after.
