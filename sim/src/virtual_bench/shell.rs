@@ -127,6 +127,20 @@ pub async fn run_controlled<B: CanBus>(
         let out = tokio::select! {
             biased;
             _ = &mut stop => break,
+            // Serial input before CAN frames: a host that keeps the bus busy
+            // (SYNCs granting a lockstep bench its samples while the stage
+            // moves) must not starve the serial devices. Serial bytes are few.
+            Some((port, bytes)) = rx.recv() => {
+                stats.serial_bytes_in += bytes.len() as u64;
+                let reply = bench.on_serial(port, &bytes);
+                if !reply.is_empty()
+                    && let Some(w) = writers.get_mut(&port)
+                {
+                    w.write_all(&reply).await.map_err(|source| ShellError::Serial { port, source })?;
+                    w.flush().await.map_err(|source| ShellError::Serial { port, source })?;
+                }
+                Vec::new()
+            }
             frame = can.recv() => match frame {
                 Ok(f) => {
                     stats.frames_in += 1;
@@ -148,17 +162,6 @@ pub async fn run_controlled<B: CanBus>(
                 }
                 timed = now_timed;
                 out
-            }
-            Some((port, bytes)) = rx.recv() => {
-                stats.serial_bytes_in += bytes.len() as u64;
-                let reply = bench.on_serial(port, &bytes);
-                if !reply.is_empty()
-                    && let Some(w) = writers.get_mut(&port)
-                {
-                    w.write_all(&reply).await.map_err(|source| ShellError::Serial { port, source })?;
-                    w.flush().await.map_err(|source| ShellError::Serial { port, source })?;
-                }
-                Vec::new()
             }
             _ = tokio::time::sleep_until(next_tick), if timed => {
                 next_tick += options.tick;
