@@ -27,7 +27,7 @@ pub struct Args {
     /// The run directory written by `bpc commission`.
     #[arg(long = "from", value_name = "RUN")]
     from: PathBuf,
-    /// Judge with this procedure's [accept] limits instead of the run's.
+    /// Judge with this procedure's `[accept]` limits instead of the run's.
     #[arg(long)]
     procedure: Option<PathBuf>,
     /// Directory with the ITF-input curves itf-x.csv … itf-theta_x.csv (default: the shipped

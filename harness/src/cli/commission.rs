@@ -37,7 +37,7 @@ pub struct Args {
     /// Directory under which the run directory `<timestamp>/` is created.
     #[arg(long, default_value = "runs")]
     out: PathBuf,
-    /// Write the run into exactly this directory instead of OUT/<timestamp>.
+    /// Write the run into exactly this directory instead of `OUT/<timestamp>`.
     #[arg(long)]
     run_dir: Option<PathBuf>,
     /// Procedure file (TOML). Default: the embedded fixtures/procedures/default.toml.
