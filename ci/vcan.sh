@@ -13,7 +13,7 @@
 #
 # Knobs (environment):
 #   VCAN_BACKEND   auto (default: native, else uml, else qemu) | native | uml | qemu
-#   VCAN_TIMEOUT   seconds the guest may run before it is killed (default 600)
+#   VCAN_TIMEOUT   seconds the guest may run before it is killed (default 1200)
 #   VCAN_MEM       guest memory (default 2G)
 #   VCAN_CACHE_DIR where the UML shim and the QEMU kernel are kept (default target/vcan)
 #   CI             when "true", failing to get vcan is always an error
@@ -29,6 +29,9 @@ VCAN_SUITE=(
   "-p bpc-drivers --features vcan --test can_conformance"
   "-p bpc-drivers --features vcan --test vcan_drivers"
   "-p bpc-harness --features vcan --test vcan_bench"
+  # `bpc commission` against `bpc sim serve`, two processes over vcan0 (the
+  # short procedure: the UML guest has one CPU).
+  "-p bpc-harness --features vcan --test vcan_commission"
   # Runs `bpc sim serve` from target/<profile>/bpc, bpc-harness's binary, which
   # its own build does not produce: it relies on the vcan_bench entry above
   # (building a crate's test targets builds its binaries too). Keep it after.
@@ -402,7 +405,7 @@ guest_work_prepare() {
 # Runs "$@" in a guest ($1: uml or qemu); returns the command's exit status.
 # Sets GUEST_BOOT_FAILED=1 when the guest never got to start the command.
 guest_run() {
-  local backend="$1" work rc timeout_s="${VCAN_TIMEOUT:-600}" mem="${VCAN_MEM:-2G}" name
+  local backend="$1" work rc timeout_s="${VCAN_TIMEOUT:-1200}" mem="${VCAN_MEM:-2G}" name
   local args=() i=0 d
   shift
   GUEST_BOOT_FAILED=0
