@@ -16,7 +16,7 @@
 
 mod bench_scenarios;
 
-use std::io::{BufRead, BufReader, Read};
+use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -71,7 +71,8 @@ fn bpc_commission_passes_against_bpc_sim_serve_over_vcan() {
         .spawn()
         .expect("start bpc commission");
     // Its output, read to the end (the pipes close when it exits); its
-    // progress lines (stderr) shown as they come.
+    // progress lines (stderr) shown as they come, past the test harness's
+    // capture (a run of minutes in the guest says where it is).
     let (tx, rx) = std::sync::mpsc::channel();
     let mut stdout_pipe = child.stdout.take().unwrap();
     let stderr_pipe = child.stderr.take().unwrap();
@@ -84,7 +85,7 @@ fn bpc_commission_passes_against_bpc_sim_serve_over_vcan() {
     std::thread::spawn(move || {
         let mut text = String::new();
         for line in BufReader::new(stderr_pipe).lines().map_while(Result::ok) {
-            eprintln!("  bpc commission: {line}");
+            let _ = writeln!(std::io::stderr(), "  bpc commission: {line}");
             text.push_str(&line);
             text.push('\n');
         }
@@ -112,7 +113,8 @@ fn bpc_commission_passes_against_bpc_sim_serve_over_vcan() {
     let status = child.wait().unwrap();
     let [stdout, stderr] = out;
     println!("{stdout}");
-    println!(
+    let _ = writeln!(
+        std::io::stderr(),
         "bpc commission over {bus}: {:.1} s of wall time",
         wall.elapsed().as_secs_f64()
     );
