@@ -15,6 +15,15 @@
 //! A failed verdict in a calibration or the loop stops the run before
 //! acceptance (what follows would be judged on a broken base). Every step's
 //! results and verdicts go to the run directory as soon as they exist.
+//!
+//! The same run drives the embedded virtual bench ([`Rig::start_virtual`]:
+//! paused clock, the calibrations in timed mode, the loop in lockstep) and a
+//! bench served in another process ([`Rig::connect`]: real time, lockstep from
+//! the start, the calibrations' samples granted by the rig's SYNC pacer and
+//! the stage's moves through [`PacedStage`]); the loop phase takes the clock
+//! from either with [`Rig::lockstep_clock`]. A served bench has no truth tap,
+//! so the low-frequency verdicts judge the worse of the PSD witness and the
+//! in-loop error.
 
 pub mod accept;
 pub mod document;

@@ -4,7 +4,9 @@
 //! The default procedure (`fixtures/procedures/default.toml`, embedded)
 //! reproduces the paper's flow: PSD from stage steps, each piezo axis from the
 //! PSD, the sensing gains by injected lines, the loop closed and measured,
-//! then acceptance. A bad file is rejected whole with `file:line:col: what is
+//! then acceptance. `fixtures/procedures/vcan-short.toml` is the same flow
+//! with the same limits and fewer, shorter measurements, for the vcan suite's
+//! one-CPU guest. A bad file is rejected whole with `file:line:col: what is
 //! wrong` before any device is touched.
 
 use std::fmt;
