@@ -428,8 +428,7 @@ pub fn read_raw(path: &Path) -> Result<Vec<crate::stream::RawBlock>, RecorderErr
         let Found::Message(m) = found else {
             return Ok(());
         };
-        if m
-            .channel
+        if m.channel
             .schema
             .as_ref()
             .is_none_or(|s| s.name != schema::RAW_SCHEMA_NAME)
