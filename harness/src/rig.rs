@@ -11,11 +11,12 @@
 //!   one sample of delay. The same run is a pure function of the bench file,
 //!   the seed and the procedure.
 //! - **served** ([`Rig::connect`]): `bpc sim serve` in another process, on a
-//!   CAN bus (kernel SocketCAN) and a pseudo-terminal for the stage, in real
-//!   time. It runs in lockstep from the start, so during the calibrations a
-//!   [`Pacer`] grants its samples as the free-running streams are read and
-//!   lets its clock run while the stage moves ([`PacedStage`]); the loop then
-//!   continues from the pacer's last SYNC. There is no truth tap.
+//!   CAN bus (kernel SocketCAN; the in-process bus in tests) and a
+//!   pseudo-terminal for the stage, in real time. It runs in lockstep from
+//!   the start, so during the calibrations a [`Pacer`] grants its samples as
+//!   the free-running streams are read and lets its clock run while the
+//!   stage moves ([`PacedStage`]); the loop then continues from the pacer's
+//!   last SYNC. There is no truth tap.
 //!
 //! Both are set up by the same code (identify, ADC boards free-running at the
 //! plant rate, mirrors parked at their zeros), and the rig hands the clock to
