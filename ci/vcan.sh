@@ -13,7 +13,7 @@
 #
 # Knobs (environment):
 #   VCAN_BACKEND   auto (default: native, else uml, else qemu) | native | uml | qemu
-#   VCAN_TIMEOUT   seconds the guest may run before it is killed (default 600)
+#   VCAN_TIMEOUT   seconds the guest may run before it is killed (default 1200)
 #   VCAN_MEM       guest memory (default 2G)
 #   VCAN_CACHE_DIR where the UML shim and the QEMU kernel are kept (default target/vcan)
 #   CI             when "true", failing to get vcan is always an error
@@ -405,7 +405,7 @@ guest_work_prepare() {
 # Runs "$@" in a guest ($1: uml or qemu); returns the command's exit status.
 # Sets GUEST_BOOT_FAILED=1 when the guest never got to start the command.
 guest_run() {
-  local backend="$1" work rc timeout_s="${VCAN_TIMEOUT:-600}" mem="${VCAN_MEM:-2G}" name
+  local backend="$1" work rc timeout_s="${VCAN_TIMEOUT:-1200}" mem="${VCAN_MEM:-2G}" name
   local args=() i=0 d
   shift
   GUEST_BOOT_FAILED=0

@@ -39,8 +39,9 @@ fn json(path: &Path) -> Value {
 }
 
 /// A run that hangs fails here, with what it printed, instead of at the
-/// guest's timeout.
-const HANG: Duration = Duration::from_secs(420);
+/// guest's timeout (`VCAN_TIMEOUT`, 1200 s by default). Not a speed limit:
+/// the run takes 4 to 7 minutes in the guest, depending on the host's load.
+const HANG: Duration = Duration::from_secs(900);
 
 #[test]
 fn bpc_commission_passes_against_bpc_sim_serve_over_vcan() {
