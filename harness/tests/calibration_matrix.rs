@@ -79,7 +79,10 @@ impl Rig {
             bench,
             LoopbackSocket::open(bus, &OpenOptions::fd()),
             streams,
-            ShellOptions { tick },
+            ShellOptions {
+                tick,
+                ..ShellOptions::default()
+            },
             stop_rx,
         ));
         let link = LinkConfig::default();

@@ -20,6 +20,7 @@ use crate::optics::abcd::{Element, PerPlane, RayMatrix};
 use crate::optics::qpd::{Normalisation, Qpd};
 use crate::optics::requirements::{ImcFilter, LfBudget};
 use crate::optics::sensing::{PathError, SensingPath};
+use crate::plant::BoardsSpec;
 use crate::plant::jitter::DofJitterSpec;
 use crate::plant::piezo::PiezoAxisSpec;
 use crate::plant::psd::PsdSpec;
@@ -146,6 +147,8 @@ struct RawPlant {
     adc: Adc,
     psd: PsdSpec,
     stage: RawStage,
+    #[serde(default)]
+    boards: BoardsSpec,
 }
 
 #[derive(Deserialize)]
@@ -709,6 +712,16 @@ fn build_plant(raw: &RawPlant, c: &mut Checker) -> PlantConfig {
         raw.psd.half_length_m,
         "the PSD half length",
     );
+    let fifo = raw.boards.tx_fifo_frames;
+    if !(1..=BoardsSpec::MAX_TX_FIFO_FRAMES).contains(&fifo) {
+        c.fail(
+            &[p, k("boards"), k("tx_fifo_frames")],
+            format!(
+                "the boards' transmit FIFO must hold 1 to {} frames, found {fifo}",
+                BoardsSpec::MAX_TX_FIFO_FRAMES
+            ),
+        );
+    }
     let s = &raw.stage;
     let sk = |key| [p, k("stage"), k(key)];
     c.positive(&sk("pulses_per_m"), s.pulses_per_m, "the pulses per metre");
@@ -740,6 +753,7 @@ fn build_plant(raw: &RawPlant, c: &mut Checker) -> PlantConfig {
         qpd_front_end: raw.qpd_front_end,
         psd_front_end: raw.psd_front_end,
         adc: raw.adc,
+        boards: raw.boards,
         psd: raw.psd,
         stage: StageSpec {
             pulses_per_m: s.pulses_per_m,

@@ -2,13 +2,14 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use anyhow::{Context as _, bail};
 use bpc_drivers::can::OpenOptions;
 use bpc_drivers::selector::Selector;
 use bpc_drivers::serial::BoxedStream;
 use bpc_sim::bench::Bench;
-use bpc_sim::virtual_bench::shell::{ShellOptions, run};
+use bpc_sim::virtual_bench::shell::{ShellOptions, ShellStats, run_reporting};
 use bpc_sim::virtual_bench::{BenchOptions, ClockMode, PiezoDriver, SerialPort, VirtualBench};
 use tokio_serial::SerialPort as _;
 
@@ -31,6 +32,14 @@ enum SimCommand {
 /// pseudo-terminals, linked as DIR/pzt1-gcs, DIR/pzt2-gcs and DIR/stage-shot
 /// when --serial-dir is given. Without --realtime the bench runs in lockstep: the
 /// plant advances one sample per SYNC frame from the host and never on its own.
+///
+/// With --realtime the plant follows the wall clock and each ADC board sends
+/// through a bounded transmit FIFO (the bench file's [plant.boards]
+/// tx_fifo_frames, default 32): a stream the bus cannot carry overflows it, and
+/// the board reports the lost samples as a real board does (OVERFLOW flag, EMCY
+/// OVERFLOW, STATUS). A status line every --status-every seconds and at exit
+/// gives the frames sent, the frames each board dropped and how far the plant
+/// was behind the wall clock.
 #[derive(Debug, clap::Args)]
 struct ServeArgs {
     /// Bench definition (TOML). Default: the embedded fixtures/benches/virgo-lab.toml.
@@ -51,6 +60,50 @@ struct ServeArgs {
     /// What drives the piezos: the CAN DAC board or the PI controllers.
     #[arg(long, value_enum, default_value_t = Driver::Dac)]
     piezo_driver: Driver,
+    /// Seconds between status lines (0: only at exit).
+    #[arg(long, default_value_t = 10.0, value_parser = parse_status_every)]
+    status_every: f64,
+}
+
+fn parse_status_every(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!("`{s}` is not a number of seconds ≥ 0")),
+    }
+}
+
+/// The plant this far behind the wall clock means the machine cannot run it
+/// in real time (the bus being slow only fills the boards' FIFOs).
+const BEHIND_WARNING: Duration = Duration::from_millis(250);
+
+/// Print a line after `ready`, when nobody may be reading any more (a test
+/// that stopped reading the pipe): a closed stdout is not the bench's failure.
+fn say(line: &str) {
+    use std::io::Write as _;
+    let _ = writeln!(std::io::stdout(), "{line}");
+}
+
+/// One status line.
+fn status_line(s: &ShellStats, realtime: bool) -> String {
+    let secs = s.elapsed.as_secs_f64();
+    let rate = if secs > 0.0 {
+        s.frames_out as f64 / secs
+    } else {
+        0.0
+    };
+    let [nf, ff, psd] = s.tx_dropped;
+    let mut line = format!(
+        "{secs:.1} s: {} frames out ({rate:.0}/s), {} in; dropped for a full transmit FIFO: NF {nf}, FF {ff}, PSD {psd}",
+        s.frames_out, s.frames_in
+    );
+    if realtime {
+        line += &format!(
+            "; behind the wall clock {:.1} ms (worst {:.1} ms)",
+            s.lag.as_secs_f64() * 1e3,
+            s.worst_lag.as_secs_f64() * 1e3
+        );
+    }
+    line
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -83,7 +136,10 @@ fn serve(args: ServeArgs) -> anyhow::Result<ExitCode> {
             Driver::Gcs => PiezoDriver::Gcs,
         },
     };
-    let bench = VirtualBench::new(&bench_def, options)?;
+    let mut bench = VirtualBench::new(&bench_def, options)?;
+    bench.set_realtime_tx(args.realtime);
+    let realtime = args.realtime;
+    let status_every = Duration::from_secs_f64(args.status_every);
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -127,12 +183,44 @@ fn serve(args: ServeArgs) -> anyhow::Result<ExitCode> {
             let _ = tokio::signal::ctrl_c().await;
             let _ = stop_tx.send(());
         });
-        let (_bench, stats) = run(bench, can, streams, ShellOptions::default(), stop_rx).await?;
+        let (status_tx, mut status_rx) = tokio::sync::watch::channel(ShellStats::default());
+        let reporter = tokio::spawn(async move {
+            let mut next_line = tokio::time::Instant::now() + status_every;
+            let mut warned = false;
+            while status_rx.changed().await.is_ok() {
+                let s = *status_rx.borrow_and_update();
+                if realtime && !warned && s.lag >= BEHIND_WARNING {
+                    warned = true;
+                    eprintln!(
+                        "warning: the plant is {:.0} ms behind the wall clock: this machine cannot run the bench in real time (samples arrive late; a bus that is too slow would show as dropped frames instead)",
+                        s.lag.as_secs_f64() * 1e3
+                    );
+                }
+                if !status_every.is_zero() && tokio::time::Instant::now() >= next_line {
+                    next_line += status_every;
+                    say(&status_line(&s, realtime));
+                }
+            }
+        });
+        let (_commands_tx, commands_rx) = tokio::sync::mpsc::channel(1);
+        let shell_options = ShellOptions::default();
+        let (_bench, stats) = run_reporting(
+            bench,
+            can,
+            streams,
+            shell_options,
+            stop_rx,
+            commands_rx,
+            status_tx,
+        )
+        .await?;
+        let _ = reporter.await;
         drop(far_ends);
-        println!(
+        say(&status_line(&stats, realtime));
+        say(&format!(
             "stopped: {} frames in, {} out, {} bus errors, {} serial bytes in",
             stats.frames_in, stats.frames_out, stats.bus_errors, stats.serial_bytes_in
-        );
+        ));
         Ok(ExitCode::SUCCESS)
     })
 }

@@ -28,7 +28,8 @@
 //! - [`adc`]: the NF, FF and PSD quadrant ADC boards; [`dac`]: the piezo DAC
 //!   board; [`can_link`]: what both share on the device side of the bus
 //!   (heartbeat schedule, fault injection on the frames a board sends)
-//!   (PROTOCOL.md).
+//!   (PROTOCOL.md); [`tx_fifo`]: a board's CAN transmit FIFO, bounded when
+//!   the bench runs in real time on a bus slower than its streams.
 //! - [`gcs`]: a PI E-727-style piezo controller for one tip/tilt mirror (servo,
 //!   targets, limits, `ERR?` latch, fault injection).
 //! - [`shot`]: an Optosigma SHOT-302GS-style stage controller commanding the
@@ -39,6 +40,7 @@ pub mod can_link;
 pub mod dac;
 pub mod gcs;
 pub mod shot;
+pub mod tx_fifo;
 
 /// Line noise a device can emit before a reply: control and high bytes that a
 /// host's line splitter strips as leading garbage (no LF, so the reply line that

@@ -167,10 +167,42 @@ pub struct PlantConfig {
     pub psd_front_end: FrontEnd,
     /// ADC of the boards.
     pub adc: Adc,
+    /// The CAN boards' transmit path (`[plant.boards]`, optional).
+    pub boards: BoardsSpec,
     /// PSD path.
     pub psd: PsdSpec,
     /// Translation stage.
     pub stage: StageSpec,
+}
+
+/// What the virtual CAN boards' controllers are like (`[plant.boards]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoardsSpec {
+    /// Depth of each ADC board's CAN transmit FIFO, frames. Bounds the boards
+    /// only in real time (`bpc sim serve --realtime`): what does not fit when
+    /// the bus is slower than the stream is dropped and reported as OVERFLOW.
+    /// Default 32, the largest transmit FIFO of common CAN FD controllers
+    /// (Microchip MCP2518FD, Bosch M_CAN).
+    #[serde(default = "BoardsSpec::default_tx_fifo_frames")]
+    pub tx_fifo_frames: usize,
+}
+
+impl BoardsSpec {
+    /// The largest depth a bench file may give.
+    pub const MAX_TX_FIFO_FRAMES: usize = 4096;
+
+    fn default_tx_fifo_frames() -> usize {
+        32
+    }
+}
+
+impl Default for BoardsSpec {
+    fn default() -> Self {
+        BoardsSpec {
+            tx_fifo_frames: BoardsSpec::default_tx_fifo_frames(),
+        }
+    }
 }
 
 /// Faults the plant itself can show (bus and device faults live in the devices).

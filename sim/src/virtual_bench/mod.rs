@@ -23,6 +23,16 @@
 //! the beam itself rather than the in-loop error. Hosts reach it through the
 //! shell's `BenchCommand` and collect it with [`VirtualBench::take_truth`].
 //!
+//! Transmit path: in lockstep every frame a board makes goes out with the call
+//! that made it (the host grants time, the bus carries everything). A bench run
+//! in real time on a real bus ([`VirtualBench::set_realtime_tx`], `bpc sim serve
+//! --realtime`) gives each ADC board a bounded transmit FIFO
+//! ([`crate::devices::tx_fifo`], depth `[plant.boards] tx_fifo_frames`) while the
+//! clock is timed: the shell drains them with [`VirtualBench::pop_tx`] as fast as
+//! the bus takes frames, and a stream the bus cannot carry overflows as on a
+//! real board. The DAC board's frames always go straight out: each answers a
+//! host frame, so the host's own rate bounds them.
+//!
 //! `shell` is the thin tokio layer that connects a core to a CAN bus (in-process
 //! or SocketCAN) and to byte streams (pseudo-terminals, TCP).
 
@@ -40,6 +50,7 @@ use crate::devices::adc::{AdcBoardConfig, BoardConfigError, VirtualAdcBoard};
 use crate::devices::dac::{DacBoardConfig, DacConfigError, VirtualDacBoard};
 use crate::devices::gcs::{GcsController, GcsControllerConfig};
 use crate::devices::shot::ShotController;
+use crate::devices::tx_fifo::TxStats;
 use crate::plant::stage::StageSpec;
 use crate::plant::{NoPlant, Plant, PlantFaults, PlantSample};
 
@@ -168,6 +179,9 @@ pub struct VirtualBench {
     gcs: [GcsController; 2],
     stage: ShotController,
     truth: Option<TruthTap>,
+    realtime_tx: bool,
+    /// The ADC board [`VirtualBench::pop_tx`] asks first (round robin).
+    tx_next: usize,
 }
 
 impl VirtualBench {
@@ -192,6 +206,8 @@ impl VirtualBench {
             gcs: [gcs(&cfg.pzt1.x, &cfg.pzt1.y), gcs(&cfg.pzt2.x, &cfg.pzt2.y)],
             stage: ShotController::default(),
             truth: None,
+            realtime_tx: false,
+            tx_next: 0,
             plant,
             options,
         })
@@ -250,6 +266,61 @@ impl VirtualBench {
     /// its present time on.
     pub fn set_clock(&mut self, clock: ClockMode) {
         self.options.clock = clock;
+        self.apply_tx_bound();
+    }
+
+    /// Give the ADC boards their bounded transmit FIFOs (`[plant.boards]
+    /// tx_fifo_frames`) while the clock is timed, as a bench running in real
+    /// time on a bus that may be slower than its streams needs; `false` (the
+    /// default) lets every frame out with the call that made it. In lockstep
+    /// the bound is lifted whatever this says.
+    pub fn set_realtime_tx(&mut self, on: bool) {
+        self.realtime_tx = on;
+        self.apply_tx_bound();
+    }
+
+    /// Whether the ADC boards' transmit FIFOs are bounded now (then the shell
+    /// must drain them with [`VirtualBench::pop_tx`]).
+    pub fn tx_bounded(&self) -> bool {
+        self.realtime_tx && self.options.clock == ClockMode::Timed
+    }
+
+    fn apply_tx_bound(&mut self) {
+        let depth = self
+            .tx_bounded()
+            .then_some(self.plant.config().boards.tx_fifo_frames);
+        for b in self.adc_boards_mut() {
+            b.set_tx_depth(depth);
+        }
+    }
+
+    /// The next frame waiting in an ADC board's transmit FIFO, the boards
+    /// taking turns (each board's own frames stay in order). `None` when all
+    /// are empty — always the case unless [`VirtualBench::tx_bounded`].
+    pub fn pop_tx(&mut self) -> Option<CanFrame> {
+        for k in 0..3 {
+            let i = (self.tx_next + k) % 3;
+            let board = match i {
+                0 => &mut self.nf,
+                1 => &mut self.ff,
+                _ => &mut self.psd,
+            };
+            if let Some(f) = board.pop_tx() {
+                self.tx_next = (i + 1) % 3;
+                return Some(f);
+            }
+        }
+        None
+    }
+
+    /// Frames waiting in the ADC boards' transmit FIFOs.
+    pub fn tx_queued(&self) -> usize {
+        self.nf.tx_queued() + self.ff.tx_queued() + self.psd.tx_queued()
+    }
+
+    /// The transmit counters of the ADC boards `[NF, FF, PSD]`.
+    pub fn tx_stats(&self) -> [TxStats; 3] {
+        [self.nf.tx_stats(), self.ff.tx_stats(), self.psd.tx_stats()]
     }
 
     /// The virtual ADC boards `[NF, FF, PSD]`, for fault injection.
@@ -347,6 +418,41 @@ impl VirtualBench {
         }
         out
     }
+}
+
+/// The counts free-running ADC boards at the plant rate and gain 0 send for
+/// board indices `0..samples` of a bench made with `bench` and `seed`, as long
+/// as nothing moves the mirrors (the DAC at its power-on outputs), per index
+/// `[NF, FF, PSD]`: board index `i` is plant sample `i + 1`, whether or not a
+/// board streams. A host checks a served bench's stream with it (every sample
+/// that arrives is the plant's, in its place) without the shell, the bus or
+/// the boards' transmit path.
+pub fn free_running_counts(
+    bench: &Bench,
+    seed: u64,
+    samples: usize,
+) -> Result<Vec<[[i32; 4]; 3]>, BenchError> {
+    let mut vb = VirtualBench::new(
+        bench,
+        BenchOptions {
+            seed,
+            clock: ClockMode::Timed,
+            piezo_driver: PiezoDriver::Dac,
+        },
+    )?;
+    let adc = vb.plant.config().adc;
+    let counts =
+        move |v: [f64; 4]| v.map(|x| adc.convert(x, 1.0).0.max(-bpc_drivers::can::node::I24_MAX));
+    Ok((0..samples)
+        .map(|_| {
+            vb.step();
+            let s = vb
+                .plant
+                .last()
+                .expect("a plant that stepped has a last sample");
+            [counts(s.nf_v), counts(s.ff_v), counts(s.psd_v)]
+        })
+        .collect())
 }
 
 #[cfg(test)]

@@ -2,14 +2,23 @@
 //! a CAN socket, byte streams feed it through a channel, and in timed mode a
 //! ticker advances the plant to the clock (the wall clock, or tokio's paused
 //! clock in tests).
+//!
+//! Sending: the frames a call to the core returns go out first, in order; then
+//! the ADC boards' transmit FIFOs when they are bounded (a real-time bench,
+//! [`VirtualBench::set_realtime_tx`]), as long as the bus takes frames and the
+//! next tick is not due. So virtual time follows the clock whatever the bus
+//! carries: a bus slower than the streams fills the FIFOs, and the boards drop
+//! and report what does not fit, as real boards do. How far the plant is behind
+//! the clock is measured at every tick ([`ShellStats::lag`]); it grows only when
+//! the machine cannot run the plant itself in real time.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::time::Duration;
 
 use bpc_drivers::can::{CanBus, CanError};
 use bpc_drivers::serial::BoxedStream;
 use tokio::io::{AsyncReadExt, AsyncWriteExt, WriteHalf};
-use tokio::sync::{mpsc, oneshot};
+use tokio::sync::{mpsc, oneshot, watch};
 
 use super::{ClockMode, SerialPort, VirtualBench};
 
@@ -45,6 +54,17 @@ pub struct ShellStats {
     pub bus_errors: u64,
     /// Serial bytes in.
     pub serial_bytes_in: u64,
+    /// Stream frames the ADC boards `[NF, FF, PSD]` dropped because their
+    /// transmit FIFO was full (only with bounded FIFOs: real time).
+    pub tx_dropped: [u64; 3],
+    /// Frames waiting in the boards' transmit FIFOs.
+    pub tx_queued: usize,
+    /// Timed mode: how far the plant was behind the clock at the last tick.
+    pub lag: Duration,
+    /// Timed mode: the most the plant was behind the clock at a tick.
+    pub worst_lag: Duration,
+    /// Time on the shell's clock since it started.
+    pub elapsed: Duration,
 }
 
 /// How to run the shell.
@@ -52,12 +72,15 @@ pub struct ShellStats {
 pub struct ShellOptions {
     /// Timed mode: how often the plant is brought up to the clock.
     pub tick: Duration,
+    /// How often [`run_reporting`] publishes its counters.
+    pub status_every: Duration,
 }
 
 impl Default for ShellOptions {
     fn default() -> Self {
         ShellOptions {
             tick: Duration::from_millis(1),
+            status_every: Duration::from_millis(100),
         }
     }
 }
@@ -83,12 +106,28 @@ pub async fn run<B: CanBus>(
 /// [`run`], taking [`BenchCommand`]s at run time; the frames a command returns
 /// (an injected fault report, say) go out on the bus.
 pub async fn run_controlled<B: CanBus>(
+    bench: VirtualBench,
+    can: B,
+    streams: Vec<(SerialPort, BoxedStream)>,
+    options: ShellOptions,
+    stop: oneshot::Receiver<()>,
+    commands: mpsc::Receiver<BenchCommand>,
+) -> Result<(VirtualBench, ShellStats), ShellError> {
+    let (status, _) = watch::channel(ShellStats::default());
+    run_reporting(bench, can, streams, options, stop, commands, status).await
+}
+
+/// [`run_controlled`], publishing its counters on `status` every
+/// [`ShellOptions::status_every`] and when it stops (`bpc sim serve`'s status
+/// line).
+pub async fn run_reporting<B: CanBus>(
     mut bench: VirtualBench,
     mut can: B,
     streams: Vec<(SerialPort, BoxedStream)>,
     options: ShellOptions,
     mut stop: oneshot::Receiver<()>,
     mut commands: mpsc::Receiver<BenchCommand>,
+    status: watch::Sender<ShellStats>,
 ) -> Result<(VirtualBench, ShellStats), ShellError> {
     let (tx, mut rx) = mpsc::channel::<(SerialPort, Vec<u8>)>(64);
     let mut writers: HashMap<SerialPort, WriteHalf<BoxedStream>> = HashMap::new();
@@ -112,18 +151,40 @@ pub async fn run_controlled<B: CanBus>(
     }
     drop(tx);
     let mut stats = ShellStats::default();
+    let began = tokio::time::Instant::now();
     // Virtual time zero on the clock; moved when a command switches the clock
     // mode, so timed mode always continues from the plant's present time.
     let mut start = tokio::time::Instant::now() - bench.now();
     let mut timed = bench.clock() == ClockMode::Timed;
     let mut next_tick = tokio::time::Instant::now() + options.tick;
-    for f in bench.poll() {
-        match can.send(&f).await {
-            Ok(()) => stats.frames_out += 1,
-            Err(_) => stats.bus_errors += 1,
-        }
-    }
+    let mut next_status = began + options.status_every;
+    // Frames the core returned, not sent yet (they never wait behind the FIFOs).
+    let mut direct: VecDeque<bpc_drivers::can::CanFrame> = bench.poll().into();
     loop {
+        // Send what is waiting: first what the core returned, then the boards'
+        // bounded FIFOs, until the next tick is due (virtual time keeps up with
+        // the clock; what the bus cannot carry stays in the FIFOs, which drop).
+        loop {
+            let Some(f) = direct.pop_front().or_else(|| bench.pop_tx()) else {
+                break;
+            };
+            match can.send(&f).await {
+                Ok(()) => stats.frames_out += 1,
+                Err(_) => stats.bus_errors += 1,
+            }
+            if timed && bench.tx_bounded() {
+                // The plant runs on while the bus is busy, as a real board's
+                // converter does: its frames meet the FIFO as they are made.
+                direct.extend(bench.advance_to(start.elapsed()));
+                if tokio::time::Instant::now() >= next_tick {
+                    break;
+                }
+            }
+        }
+        if tokio::time::Instant::now() >= next_status {
+            next_status = (next_status + options.status_every).max(tokio::time::Instant::now());
+            status.send_replace(snapshot(&stats, &bench, began));
+        }
         let out = tokio::select! {
             biased;
             _ = &mut stop => break,
@@ -164,16 +225,35 @@ pub async fn run_controlled<B: CanBus>(
                 out
             }
             _ = tokio::time::sleep_until(next_tick), if timed => {
-                next_tick += options.tick;
+                let now = tokio::time::Instant::now();
+                // Ticks missed while busy are not made up one by one: the
+                // plant catches up to the clock in one advance.
+                next_tick = (next_tick + options.tick).max(now);
+                let lag = start.elapsed().saturating_sub(bench.now());
+                stats.lag = lag;
+                stats.worst_lag = stats.worst_lag.max(lag);
                 bench.advance_to(start.elapsed())
             }
         };
-        for f in &out {
-            match can.send(f).await {
-                Ok(()) => stats.frames_out += 1,
-                Err(_) => stats.bus_errors += 1,
-            }
+        direct.extend(out);
+    }
+    for f in direct.drain(..) {
+        match can.send(&f).await {
+            Ok(()) => stats.frames_out += 1,
+            Err(_) => stats.bus_errors += 1,
         }
     }
+    let stats = snapshot(&stats, &bench, began);
+    status.send_replace(stats);
     Ok((bench, stats))
+}
+
+/// The counters with the bench's transmit counts filled in.
+fn snapshot(stats: &ShellStats, bench: &VirtualBench, began: tokio::time::Instant) -> ShellStats {
+    ShellStats {
+        tx_dropped: bench.tx_stats().map(|t| t.dropped_frames),
+        tx_queued: bench.tx_queued(),
+        elapsed: began.elapsed(),
+        ..*stats
+    }
 }

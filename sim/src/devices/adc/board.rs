@@ -14,7 +14,12 @@ use bpc_drivers::can::node::{
 use bpc_drivers::can::{CanFrame, CanId};
 
 use crate::devices::can_link::{FrameFaults, HeartbeatClock, InjectedCounts, Injector};
+use crate::devices::tx_fifo::{TxFifo, TxStats};
 use crate::plant::readout::Adc;
+
+/// The shortest time between two EMCY OVERFLOW of a board, s (of its sample
+/// clock): the heartbeat period.
+pub const OVERFLOW_EMCY_EVERY_S: f64 = 0.1;
 
 /// Faults of an ADC board that can be set at construction.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -133,10 +138,18 @@ pub struct VirtualAdcBoard {
     last_clip: u16,
     overflow_count: u32,
     overflow_pending: u32,
-    overflow_burst: u32,
+    /// Samples dropped (injected or FIFO full) not yet reported by EMCY OVERFLOW.
+    overflow_unreported: u32,
+    /// Samples were dropped since the last frame sent: the next one says so.
+    overflow_flag_next: bool,
+    /// Board index at the last EMCY OVERFLOW (they are rate limited).
+    overflow_emcy_at: Option<u64>,
     skip_pending: u64,
     heartbeat: HeartbeatClock,
     link: Injector,
+    tx: TxFifo,
+    /// What the link made of one frame, on its way into `tx` (kept to reuse its allocation).
+    staged: Vec<CanFrame>,
     rx_malformed: u64,
 }
 
@@ -171,10 +184,14 @@ impl VirtualAdcBoard {
             last_clip: 0,
             overflow_count: 0,
             overflow_pending: 0,
-            overflow_burst: 0,
+            overflow_unreported: 0,
+            overflow_flag_next: false,
+            overflow_emcy_at: None,
             skip_pending: 0,
             heartbeat: HeartbeatClock::boot(now),
             link: Injector::new(config.faults.frames),
+            tx: TxFifo::unbounded(),
+            staged: Vec::new(),
             rx_malformed: 0,
         }
     }
@@ -195,11 +212,14 @@ impl VirtualAdcBoard {
         let old = std::mem::replace(self, fresh);
         // What a power cycle does not clear: the injected faults still pending
         // and the link's fault injector with its counts, and what the board
-        // has counted of malformed host frames.
+        // has counted of malformed host frames. The transmit FIFO keeps its
+        // depth (hardware) and counters; what it held is lost.
         self.overflow_pending = old.overflow_pending;
         self.skip_pending = old.skip_pending;
         self.link = old.link;
         self.rx_malformed = old.rx_malformed;
+        self.tx = old.tx;
+        self.tx.clear();
     }
 
     /// Node id.
@@ -280,9 +300,8 @@ impl VirtualAdcBoard {
         self.state = state::FAULT;
         self.pending = Pending::default();
         self.window = None;
-        let mut out = Vec::new();
-        self.emcy(emcy::HARDWARE_FAULT, code, &mut out);
-        out
+        self.emcy(emcy::HARDWARE_FAULT, code);
+        self.take_out()
     }
 
     /// Status flags (PROTOCOL.md §3.3) as STATUS, heartbeat and EMCY report them.
@@ -305,23 +324,109 @@ impl VirtualAdcBoard {
         self.state == state::STREAMING
     }
 
-    fn emcy(&mut self, code: u16, info: u32, out: &mut Vec<CanFrame>) {
+    fn emcy(&mut self, code: u16, info: u32) {
         let e = Emergency {
             code,
             flags: self.flags(),
             info,
         };
-        self.link.control(e.encode(self.config.node), out);
+        self.send_control(e.encode(self.config.node));
+    }
+
+    /// A response, heartbeat or EMCY, through the link into the FIFO (never dropped).
+    fn send_control(&mut self, frame: CanFrame) {
+        self.link.control(frame, &mut self.staged);
+        for f in self.staged.drain(..) {
+            self.tx.push_control(f);
+        }
+    }
+
+    /// A data frame the FIFO has room for, through the link (wire faults) into the FIFO.
+    fn send_data(&mut self, frame: CanFrame, garbage: Option<CanFrame>) {
+        self.link.data(frame, garbage, &mut self.staged);
+        for f in self.staged.drain(..) {
+            self.tx.push_data(f);
+        }
+    }
+
+    /// What an unbounded FIFO passes on now (a bounded one waits for [`Self::pop_tx`]).
+    fn take_out(&mut self) -> Vec<CanFrame> {
+        let mut out = Vec::new();
+        self.tx.pass_through(&mut out);
+        out
+    }
+
+    /// `n_frames` data frames holding `n_samples` samples do not fit the
+    /// FIFO: they are dropped and counted, to be reported (OVERFLOW flag on
+    /// the next frame, EMCY OVERFLOW, STATUS) once a frame fits again.
+    fn drop_for_overflow(&mut self, n_frames: usize, n_samples: u32) {
+        for _ in 0..n_frames {
+            self.tx.count_dropped();
+        }
+        self.overflow_unreported = self.overflow_unreported.saturating_add(n_samples);
+        self.overflow_count = self.overflow_count.saturating_add(n_samples);
+        self.overflow_flag_next = true;
+        self.sticky |= flags::OVERFLOW;
+    }
+
+    /// Whether an EMCY OVERFLOW goes before the next data frame: samples
+    /// were dropped since the last one, and the last one is at least
+    /// [`OVERFLOW_EMCY_EVERY_S`] of board samples old (a bus that stays
+    /// overloaded is not flooded with reports; each carries the count since
+    /// the previous one, and STATUS the total).
+    fn overflow_emcy_due(&self) -> bool {
+        let every = (f64::from(self.settings.rate_hz) * OVERFLOW_EMCY_EVERY_S).max(1.0) as u64;
+        self.overflow_unreported > 0
+            && self
+                .overflow_emcy_at
+                .is_none_or(|at| self.next_index.saturating_sub(at) >= every)
+    }
+
+    /// Room in the FIFO for `n` data frames, and for the EMCY OVERFLOW that
+    /// goes before them if one is due.
+    fn room_for_data(&self, n: usize) -> bool {
+        self.tx.room_for(n + usize::from(self.overflow_emcy_due()))
+    }
+
+    /// Before a data frame: the EMCY OVERFLOW if due; `true` if the frame
+    /// must carry the OVERFLOW flag (samples dropped since the last frame).
+    fn report_overflow(&mut self) -> bool {
+        if self.overflow_emcy_due() {
+            let n = std::mem::take(&mut self.overflow_unreported);
+            self.overflow_emcy_at = Some(self.next_index);
+            self.emcy(emcy::OVERFLOW, n);
+        }
+        std::mem::take(&mut self.overflow_flag_next)
+    }
+
+    /// Bound the board's transmit FIFO to `depth` frames, or lift the bound
+    /// (`None`, the default): see [`crate::devices::tx_fifo`].
+    pub fn set_tx_depth(&mut self, depth: Option<usize>) {
+        self.tx.set_depth(depth);
+    }
+
+    /// The next frame from a bounded transmit FIFO for the bus.
+    pub fn pop_tx(&mut self) -> Option<CanFrame> {
+        self.tx.pop()
+    }
+
+    /// Frames waiting in the transmit FIFO.
+    pub fn tx_queued(&self) -> usize {
+        self.tx.len()
+    }
+
+    /// The transmit FIFO's counters (frames sent, dropped for a full FIFO).
+    pub fn tx_stats(&self) -> TxStats {
+        self.tx.stats()
     }
 
     /// Hand the board a frame from the bus; returns its replies.
     pub fn receive(&mut self, frame: &CanFrame, _now: Duration) -> Vec<CanFrame> {
-        let mut out = Vec::new();
         let node = self.config.node;
         let is_mine = frame.id() == node.cob_id(REQUEST_BASE);
         let is_sync = frame.id() == CanId::Standard(bpc_drivers::can::node::SYNC_ID);
         if !(is_mine || is_sync) || !self.link.accepts_rx() {
-            return out;
+            return Vec::new();
         }
         match codec::decode(frame) {
             Ok(AdcMessage::Request(n, req)) if n == node => {
@@ -331,13 +436,13 @@ impl VirtualAdcBoard {
                     token: req.token,
                     outcome,
                 };
-                self.link.control(resp.encode(node), &mut out);
+                self.send_control(resp.encode(node));
             }
-            Ok(AdcMessage::Sync(s)) => self.on_sync(s.sample_index, &mut out),
+            Ok(AdcMessage::Sync(s)) => self.on_sync(s.sample_index),
             Ok(_) => {}
             Err(_) => self.rx_malformed += 1,
         }
-        out
+        self.take_out()
     }
 
     fn command(&mut self, req: &Request) -> Result<[u8; 6], DeviceErrorCode> {
@@ -392,7 +497,9 @@ impl VirtualAdcBoard {
                 self.seq = 0;
                 self.sticky = 0;
                 self.overflow_count = 0;
-                self.overflow_burst = 0;
+                self.overflow_unreported = 0;
+                self.overflow_flag_next = false;
+                self.overflow_emcy_at = None;
                 self.pending = Pending::default();
                 self.window = None;
                 self.grant = None;
@@ -410,7 +517,7 @@ impl VirtualAdcBoard {
         }
     }
 
-    fn on_sync(&mut self, index: u64, out: &mut Vec<CanFrame>) {
+    fn on_sync(&mut self, index: u64) {
         if !self.streaming() || self.settings.mode != AdcMode::SyncTriggered {
             return;
         }
@@ -419,15 +526,15 @@ impl VirtualAdcBoard {
             // Busy: the previous grant was not sampled yet.
             self.sticky |= flags::SYNC_MISSED;
             self.pending.flags |= flags::SYNC_MISSED;
-            self.emcy(emcy::SYNC_MISSED, index as u32, out);
+            self.emcy(emcy::SYNC_MISSED, index as u32);
             return;
         }
         if let Some(e) = expected
             && index != e
         {
             self.sticky |= flags::SYNC_MISSED;
-            self.emcy(emcy::SYNC_MISSED, e as u32, out);
-            self.flush(out);
+            self.emcy(emcy::SYNC_MISSED, e as u32);
+            self.flush();
             self.pending.flags |= flags::SYNC_MISSED;
         }
         self.grant = Some(index);
@@ -435,16 +542,15 @@ impl VirtualAdcBoard {
 
     /// Frames due at virtual time `now` (heartbeats).
     pub fn poll(&mut self, now: Duration) -> Vec<CanFrame> {
-        let mut out = Vec::new();
         if let Some(boot) = self.heartbeat.take_due(now) {
             let hb = Heartbeat {
                 state: if boot { state::BOOT_UP } else { self.state },
                 flags_lo: self.flags() as u8,
                 sample_index: self.next_index,
             };
-            self.link.control(hb.encode(self.config.node), &mut out);
+            self.send_control(hb.encode(self.config.node));
         }
-        out
+        self.take_out()
     }
 
     /// When `poll` next has something to do.
@@ -455,9 +561,8 @@ impl VirtualAdcBoard {
     /// The plant produced sample `index` with channel volts `volts`; returns
     /// the stream frames (and EMCY) the board sends because of it.
     pub fn after_sample(&mut self, index: u64, volts: [f64; 4]) -> Vec<CanFrame> {
-        let mut out = Vec::new();
         if self.state == state::FAULT {
-            return out;
+            return Vec::new();
         }
         let board_index = match self.settings.mode {
             AdcMode::SyncTriggered => match self.grant.take() {
@@ -466,12 +571,12 @@ impl VirtualAdcBoard {
                     self.next_index = k.saturating_add(1);
                     k
                 }
-                None => return out,
+                None => return Vec::new(),
             },
             AdcMode::FreeRunning | AdcMode::Decimated { .. } => {
                 let ratio = u64::from(self.config.plant_rate_hz / self.settings.rate_hz.max(1));
                 if !index.is_multiple_of(ratio.max(1)) {
-                    return out;
+                    return Vec::new();
                 }
                 self.ticks += 1;
                 let f = self.config.faults;
@@ -484,33 +589,28 @@ impl VirtualAdcBoard {
             }
         };
         if !self.streaming() {
-            return out;
+            return self.take_out();
         }
         if self.overflow_pending > 0 {
-            self.overflow_pending -= 1;
-            self.overflow_burst += 1;
-            self.overflow_count = self.overflow_count.saturating_add(1);
-            self.sticky |= flags::OVERFLOW;
-            return out;
-        }
-        if self.overflow_burst > 0 {
-            let n = std::mem::take(&mut self.overflow_burst);
-            self.flush(&mut out);
-            self.pending.flags |= flags::OVERFLOW;
-            self.emcy(emcy::OVERFLOW, n, &mut out);
-        }
-        let (counts, clip) = self.convert(volts, &mut out);
-        match self.settings.mode {
-            AdcMode::Decimated { decimation } => {
-                self.decimate(board_index, counts, decimation, &mut out)
+            // An injected overflow: what was framed before the loss goes out
+            // first, so the OVERFLOW flag lands on the first frame after it.
+            if !self.pending.samples.is_empty() {
+                self.flush();
             }
-            _ => self.queue(board_index, counts, clip, &mut out),
+            self.overflow_pending -= 1;
+            self.drop_for_overflow(0, 1);
+            return self.take_out();
         }
-        out
+        let (counts, clip) = self.convert(volts);
+        match self.settings.mode {
+            AdcMode::Decimated { decimation } => self.decimate(board_index, counts, decimation),
+            _ => self.queue(board_index, counts, clip),
+        }
+        self.take_out()
     }
 
     /// Counts and clip bits of one sample; EMCY when a channel starts clipping.
-    fn convert(&mut self, volts: [f64; 4], out: &mut Vec<CanFrame>) -> ([i32; 4], u16) {
+    fn convert(&mut self, volts: [f64; 4]) -> ([i32; 4], u16) {
         let gain = f64::from(1u32 << self.settings.gain);
         let mut clip = 0u16;
         let counts = std::array::from_fn(|c| {
@@ -523,18 +623,18 @@ impl VirtualAdcBoard {
         let was = self.last_clip;
         self.last_clip = clip;
         if clip & !was != 0 {
-            self.emcy(emcy::CLIPPING, u32::from(clip), out);
+            self.emcy(emcy::CLIPPING, u32::from(clip));
         } else if clip == 0 && was != 0 {
-            self.emcy(emcy::ERROR_RESET, 0, out);
+            self.emcy(emcy::ERROR_RESET, 0);
         }
         (counts, clip)
     }
 
-    fn queue(&mut self, index: u64, counts: [i32; 4], clip: u16, out: &mut Vec<CanFrame>) {
+    fn queue(&mut self, index: u64, counts: [i32; 4], clip: u16) {
         let contiguous = self.pending.first_index + self.pending.samples.len() as u64 == index;
         if !self.pending.samples.is_empty() && !contiguous {
             // The index jumped: what is held goes out as it is.
-            self.flush(out);
+            self.flush();
         }
         if self.pending.samples.is_empty() {
             self.pending.first_index = index;
@@ -542,16 +642,25 @@ impl VirtualAdcBoard {
         self.pending.flags |= clip;
         self.pending.samples.push(counts);
         if self.pending.samples.len() >= usize::from(self.settings.samples_per_frame) {
-            self.flush(out);
+            self.flush();
         }
     }
 
-    /// Send the held samples (if any) as one FD frame.
-    fn flush(&mut self, out: &mut Vec<CanFrame>) {
-        let p = std::mem::take(&mut self.pending);
+    /// Send the held samples (if any) as one FD frame, or drop them if the
+    /// transmit FIFO has no room.
+    fn flush(&mut self) {
+        let mut p = std::mem::take(&mut self.pending);
         if p.samples.is_empty() {
             self.pending.flags = p.flags; // keep OVERFLOW/SYNC_MISSED for the next frame
             return;
+        }
+        if !self.room_for_data(1) {
+            self.drop_for_overflow(1, p.samples.len() as u32);
+            self.pending.flags = p.flags & flags::SYNC_MISSED; // for the next frame
+            return;
+        }
+        if self.report_overflow() {
+            p.flags |= flags::OVERFLOW;
         }
         let flags =
             p.flags | (self.flags() & !(flags::CLIP_MASK | flags::OVERFLOW | flags::SYNC_MISSED));
@@ -565,10 +674,10 @@ impl VirtualAdcBoard {
         let mut d = [0u8; 12];
         d[1] = 1;
         let garbage = CanFrame::fd(self.config.node.cob_id(STREAM_BASE), &d, true).ok();
-        self.link.data(frame, garbage, out);
+        self.send_data(frame, garbage);
     }
 
-    fn decimate(&mut self, index: u64, counts: [i32; 4], d: u16, out: &mut Vec<CanFrame>) {
+    fn decimate(&mut self, index: u64, counts: [i32; 4], d: u16) {
         let d64 = u64::from(d);
         if let Some(w) = self.window
             && w.first_index + u64::from(w.n) != index
@@ -597,6 +706,12 @@ impl VirtualAdcBoard {
         }
         let w = *w;
         self.window = None;
+        self.pending.flags = 0;
+        if !self.room_for_data(2) {
+            self.drop_for_overflow(2, u32::from(d));
+            return;
+        }
+        self.report_overflow();
         let mean = w.sum.map(|s| (s / i64::from(d)) as i32);
         let dseq = (w.first_index / d64) as u16;
         let node = self.config.node;
@@ -609,8 +724,7 @@ impl VirtualAdcBoard {
             .encode(node);
             // Garbage on a decimated id: a 4-byte classic frame (8 required).
             let garbage = CanFrame::classic(frame.id(), &frame.data()[..4]).ok();
-            self.link.data(frame, garbage, out);
+            self.send_data(frame, garbage);
         }
-        self.pending.flags = 0;
     }
 }
