@@ -29,6 +29,9 @@ VCAN_SUITE=(
   "-p bpc-drivers --features vcan --test can_conformance"
   "-p bpc-drivers --features vcan --test vcan_drivers"
   "-p bpc-harness --features vcan --test vcan_bench"
+  # `bpc sim serve --realtime` under a bus slower than its stream: the boards'
+  # transmit FIFOs overflow and say so (a few seconds).
+  "-p bpc-harness --features vcan --test vcan_realtime"
   # `bpc commission` against `bpc sim serve`, two processes over vcan0 (the
   # short procedure: the UML guest has one CPU).
   "-p bpc-harness --features vcan --test vcan_commission"

@@ -183,6 +183,9 @@ pub struct Serve {
     child: std::process::Child,
     /// What it announced before `ready`, line by line.
     pub announced: Vec<String>,
+    /// What it prints after `ready` (status lines), read on a thread so the
+    /// server never blocks on a full pipe.
+    later: std::sync::mpsc::Receiver<String>,
 }
 
 impl Serve {
@@ -197,13 +200,23 @@ impl Serve {
             .spawn()
             .expect("start bpc sim serve");
         let stdout = child.stdout.take().unwrap();
+        let (tx, later) = std::sync::mpsc::channel();
         let mut serve = Serve {
             child,
             announced: Vec::new(),
+            later,
         };
-        for line in BufReader::new(stdout).lines() {
+        let mut lines = BufReader::new(stdout).lines();
+        for line in lines.by_ref() {
             let line = line.expect("bpc sim serve's output");
             if line == "ready" {
+                std::thread::spawn(move || {
+                    for line in lines.map_while(Result::ok) {
+                        if tx.send(line).is_err() {
+                            break;
+                        }
+                    }
+                });
                 return serve;
             }
             serve.announced.push(line);
@@ -217,6 +230,36 @@ impl Serve {
 }
 
 impl Serve {
+    /// Interrupt the server as Ctrl-C would (SIGINT) and wait for it to exit,
+    /// at most `deadline`; returns its exit status and what it printed after
+    /// `ready` (its status lines, the last ones at exit).
+    pub fn interrupt(mut self, deadline: Duration) -> (std::process::ExitStatus, Vec<String>) {
+        let pid = self.child.id().to_string();
+        let sent = std::process::Command::new("kill")
+            .args(["-INT", &pid])
+            .status()
+            .expect("run kill -INT");
+        assert!(sent.success(), "kill -INT {pid}: {sent}");
+        // Its stdout closes when it exits: the reader thread then ends and
+        // the channel disconnects (the event waited for, with a deadline).
+        let until = std::time::Instant::now() + deadline;
+        let mut lines = Vec::new();
+        loop {
+            let left = until.saturating_duration_since(std::time::Instant::now());
+            match self.later.recv_timeout(left) {
+                Ok(line) => lines.push(line),
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                    panic!(
+                        "bpc sim serve did not exit within {deadline:?} of SIGINT; it said {lines:?}"
+                    )
+                }
+            }
+        }
+        let status = self.child.wait().expect("reap bpc sim serve");
+        (status, lines)
+    }
+
     /// Stop the server (it is killed) and reap it.
     pub fn stop(mut self) -> std::io::Result<std::process::ExitStatus> {
         self.child.kill()?;
