@@ -3,9 +3,14 @@
 # command where they exist. See ci/README.md.
 #
 #   ci/vcan.sh [--allow-no-vcan] [--] [COMMAND...]
+#   ci/vcan.sh --build-only              build the suite, list its binaries
+#   ci/vcan.sh [--allow-no-vcan] --run-built   run the binaries listed by --build-only
 #
 # Without COMMAND it builds the vcan suite on the host (VCAN_SUITE below) and
-# runs its test binaries. Where the running kernel has vcan (a commissioning
+# runs its test binaries. --build-only and --run-built split the two, so the
+# suite can be built before other work and run beside it (ci/test.sh runs
+# vcan_commission in a guest while the host suite runs); with --run-built,
+# VCAN_SELECT / VCAN_EXCLUDE (space-separated test target names) pick binaries. Where the running kernel has vcan (a commissioning
 # crew's Linux box, `sudo ci/vcan.sh`) the interfaces are made natively.
 # Elsewhere (CI kernels built without CAN) the command runs inside a
 # User-Mode Linux guest that mounts the host root read-only through hostfs,
@@ -15,7 +20,9 @@
 #   VCAN_BACKEND   auto (default: native, else uml, else qemu) | native | uml | qemu
 #   VCAN_TIMEOUT   seconds the guest may run before it is killed (default 1200)
 #   VCAN_MEM       guest memory (default 2G)
-#   VCAN_CACHE_DIR where the UML shim and the QEMU kernel are kept (default target/vcan)
+#   VCAN_CACHE_DIR where the UML shim, the QEMU kernel and the --build-only list
+#                  are kept (default target/vcan)
+#   VCAN_SELECT, VCAN_EXCLUDE  with --run-built: only / all but these test targets
 #   CI             when "true", failing to get vcan is always an error
 #
 # The same file is the guest's init (it notices it runs as PID 1).
@@ -467,17 +474,51 @@ guest_run() {
   return "$rc"
 }
 
+# The test binaries listed by --build-only, filtered by VCAN_SELECT and
+# VCAN_EXCLUDE (test target names: a binary is `<name>-<hash>`).
+built_suite() {
+  local list="${VCAN_CACHE_DIR:-$REPO/target/vcan}/suite-bins" bin name keep t
+  [ -s "$list" ] || die "no vcan suite built: run ci/vcan.sh --build-only first ($list missing)"
+  SUITE_BINS=()
+  while read -r bin; do
+    [ -x "$bin" ] || die "$bin (listed in $list) is gone: build the suite again"
+    name="$(basename "$bin")"
+    name="${name%-*}"
+    keep=1
+    if [ -n "${VCAN_SELECT:-}" ]; then
+      keep=0
+      for t in $VCAN_SELECT; do [ "$t" = "$name" ] && keep=1; done
+    fi
+    for t in ${VCAN_EXCLUDE:-}; do [ "$t" = "$name" ] && keep=0; done
+    [ "$keep" = 1 ] && SUITE_BINS+=("$bin")
+  done <"$list"
+  [ "${#SUITE_BINS[@]}" -gt 0 ] || die "VCAN_SELECT='${VCAN_SELECT:-}' VCAN_EXCLUDE='${VCAN_EXCLUDE:-}' leave no test binary of $list"
+}
+
 host_main() {
-  local allow_no_vcan=0 backend="${VCAN_BACKEND:-auto}" rc
+  local allow_no_vcan=0 backend="${VCAN_BACKEND:-auto}" rc run_built=0 list
   while [ "$#" -gt 0 ]; do
     case "$1" in
       --allow-no-vcan) allow_no_vcan=1; shift ;;
+      --build-only)
+        build_suite
+        list="${VCAN_CACHE_DIR:-$REPO/target/vcan}/suite-bins"
+        mkdir -p "$(dirname "$list")"
+        printf '%s\n' "${SUITE_BINS[@]}" >"$list"
+        say "built ${#SUITE_BINS[@]} test binaries, listed in $list"
+        return 0
+        ;;
+      --run-built) run_built=1; shift ;;
       --) shift; break ;;
       -h|--help) sed -n '2,/^# The same file/p' "$SELF"; exit 0 ;;
       *) break ;;
     esac
   done
-  if [ "$#" -eq 0 ]; then
+  if [ "$run_built" = 1 ]; then
+    [ "$#" -eq 0 ] || die "--run-built takes no command"
+    built_suite
+    set -- bash "$SELF" --run-test-binaries "${SUITE_BINS[@]}"
+  elif [ "$#" -eq 0 ]; then
     build_suite
     set -- bash "$SELF" --run-test-binaries "${SUITE_BINS[@]}"
   fi
@@ -487,8 +528,15 @@ host_main() {
     if native_vcan_up; then
       say "using native vcan on this kernel"
       report_vcan
+      # Native interfaces are shared by every run on this kernel (guests have
+      # their own): runs started side by side (ci/test.sh) take turns.
+      local lock="${VCAN_CACHE_DIR:-$REPO/target/vcan}/native.lock"
+      mkdir -p "$(dirname "$lock")"
+      exec 9>"$lock"
+      flock 9 || die "cannot lock $lock"
       "$@"
       rc=$?
+      exec 9>&-
       for ifc in "${NATIVE_CREATED[@]}"; do ip link delete "$ifc" 2>/dev/null; done
       return "$rc"
     fi
