@@ -20,6 +20,12 @@
 //! and nothing is dropped. The bench stays within a tick or so of the wall
 //! clock throughout.
 //!
+//! In the guest the bench and this host share one CPU, where a real bench's
+//! host has its own: the bench runs at a lower priority (`nice`), so the host
+//! reads each frame as it arrives (its socket's backlog would otherwise delay
+//! every answer, a host-side queue the bench's FIFO has no say over) and the
+//! bus is what the rest of the CPU lets the bench send.
+//!
 //! Where vcan is native and fast enough to carry 10 000 frames/s, nothing
 //! overflows and the same checks hold with no gaps; in the guest
 //! (`bpc_vcan_work=` on the kernel command line) the overflow is required.
@@ -163,7 +169,7 @@ fn field(line: &str, key: &str) -> f64 {
 
 #[test]
 fn a_realtime_stream_the_bus_cannot_carry_is_dropped_and_reported_like_a_real_board() {
-    let serve = Serve::start(&[
+    let serve = Serve::start_niced(&[
         "--bus",
         &format!("socketcan:{}", iface()),
         "--realtime",

@@ -203,3 +203,61 @@ async fn the_recording_holds_every_sample_the_board_sent() {
         assert_eq!((i, a), (j, b));
     }
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_boards_transmit_overflow_shows_in_the_status_and_the_metrics() {
+    let dir = temp_dir("overflow");
+    let running = start_virtual(virtual_config(|t| t), "daqd-test-overflow", &dir).await;
+    run_for(Duration::from_secs(1)).await;
+    let before = device(&running.snapshot(), Source::Nf);
+    assert_eq!(
+        (before.missing_samples_total, before.overflow_samples_total),
+        (0, 0)
+    );
+    // The NF board drops 500 samples from its transmit queue, as a full FIFO
+    // on a slow bus does, and reports them (OVERFLOW flag, EMCY OVERFLOW).
+    let ctl = running.bench.clone().unwrap();
+    ctl.send(Box::new(|b: &mut VirtualBench| {
+        b.adc_boards_mut()[0].overflow_next(500);
+        Vec::new()
+    }))
+    .await
+    .unwrap();
+    run_for(Duration::from_secs(1)).await;
+    let s = running.snapshot();
+    let nf = device(&s, Source::Nf);
+    assert!(nf.up, "{nf:?}");
+    assert_eq!(
+        (
+            nf.gaps_total,
+            nf.missing_samples_total,
+            nf.overflow_samples_total
+        ),
+        (1, 500, 500),
+        "{nf:?}"
+    );
+    assert!(nf.emergencies_total >= 1, "{nf:?}");
+    for source in [Source::Ff, Source::Psd] {
+        let d = device(&s, source);
+        assert_eq!(
+            (d.missing_samples_total, d.overflow_samples_total),
+            (0, 0),
+            "{d:?}"
+        );
+    }
+    // What Prometheus scrapes says the same.
+    let m = bpc_daqd::metrics::Metrics::new();
+    m.update(&s);
+    let text = m.encode();
+    for series in [
+        "bpc_device_overflow_samples_total{device=\"nf\"} 500",
+        "bpc_device_missing_samples_total{device=\"nf\"} 500",
+        "bpc_device_gaps_total{device=\"nf\"} 1",
+    ] {
+        assert!(
+            text.lines().any(|l| l == series),
+            "no `{series}` in:\n{text}"
+        );
+    }
+    running.shutdown().await.unwrap();
+}

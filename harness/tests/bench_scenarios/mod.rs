@@ -192,8 +192,22 @@ impl Serve {
     /// Start `bpc sim serve ARGS` and wait until it says `ready` (an event,
     /// not a delay).
     pub fn start(args: &[&str]) -> Serve {
+        Serve::spawn(std::process::Command::new(env!("CARGO_BIN_EXE_bpc")), args)
+    }
+
+    /// [`Serve::start`] at a lower scheduling priority (`nice -n 10`): where
+    /// the bench and its host share one CPU (the vcan suite's guest), the
+    /// host still reads everything as it arrives, as a real DAQ host with its
+    /// own CPU would, and the bench sends what the remaining time allows.
+    pub fn start_niced(args: &[&str]) -> Serve {
+        let mut nice = std::process::Command::new("nice");
+        nice.args(["-n", "10", env!("CARGO_BIN_EXE_bpc")]);
+        Serve::spawn(nice, args)
+    }
+
+    fn spawn(mut command: std::process::Command, args: &[&str]) -> Serve {
         use std::io::{BufRead, BufReader};
-        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_bpc"))
+        let mut child = command
             .args(["sim", "serve"])
             .args(args)
             .stdout(std::process::Stdio::piped())
