@@ -1,5 +1,7 @@
 //! The BPC loop closed over the in-process CAN bus in lockstep: the host grants
-//! each sample with SYNC, reads NF and FF, runs the servo, writes the DAC.
+//! each sample with SYNC, reads NF and FF, runs the servo, writes the DAC. The
+//! requirement is judged on the plant's true beam at the reference plane (the
+//! bench's truth tap), with the in-loop error beside it.
 
 mod bench_scenarios;
 
@@ -14,7 +16,7 @@ fn bus(name: &'static str) -> impl FnMut() -> AnyCanBus {
 }
 
 #[tokio::test(start_paused = true)]
-async fn the_loop_locks_over_the_bus_and_meets_the_requirement() {
+async fn the_loop_locks_over_the_bus_and_the_true_beam_meets_the_requirement() {
     let mut open = bus("lockstep-loop");
     let closed = lockstep_loop(open(), open, 5, 80_000, 40_000, true).await;
     assert_eq!(closed.stats.samples, 80_000);
@@ -24,20 +26,51 @@ async fn the_loop_locks_over_the_bus_and_meets_the_requirement() {
     );
     assert_eq!(closed.state, bpc_daq::servo::ServoState::Locked);
     let (shift, tilt) = closed.requirement;
-    let e = closed.error_rms;
-    assert!(
-        e[0] < shift && e[1] < shift,
-        "shift error RMS {e:?} vs {shift}"
-    );
-    assert!(e[2] < tilt && e[3] < tilt, "tilt error RMS {e:?} vs {tilt}");
+    let limit = [shift, shift, tilt, tilt];
+    // The verdict: the plant's true beam at the reference plane, 10 Hz low-passed, over the
+    // last 4 s; the in-loop error beside it (it is small by construction when locked).
+    let (beam, e) = (closed.beam_lf_rms, closed.error_rms);
+    for d in 0..4 {
+        let name = bpc_daq::servo::DOF_NAMES[d];
+        assert!(
+            beam[d] < limit[d],
+            "{name}: true beam LF RMS {:e} ≥ {:e} (in-loop error RMS {:e})",
+            beam[d],
+            limit[d],
+            e[d]
+        );
+        assert!(
+            e[d] < limit[d],
+            "{name}: in-loop error RMS {:e} ≥ {:e}",
+            e[d],
+            limit[d]
+        );
+    }
 
-    // Same seed, servo off: the same stream start, and a larger error.
+    // Same seed, servo off: the same stream start, and a beam that wanders far more: the tilts
+    // beyond the requirement (~3 times), the shifts ~3 times the closed loop's (over 4 s the
+    // drift has not yet taken them past 4.2 µm; `daq/tests/servo_closed_loop.rs` shows that
+    // over 30 s).
     let mut open = bus("lockstep-loop-open");
     let open_loop = lockstep_loop(open(), open, 5, 80_000, 40_000, false).await;
-    assert!(
-        open_loop.error_rms[2] > 3.0 * e[2],
-        "{:?} vs {e:?}",
-        open_loop.error_rms
+    for d in 0..4 {
+        let (ol, name) = (open_loop.beam_lf_rms[d], bpc_daq::servo::DOF_NAMES[d]);
+        assert!(
+            ol > 2.0 * beam[d],
+            "{name}: open loop {ol:e} vs closed {:e}",
+            beam[d]
+        );
+        if d >= 2 {
+            assert!(
+                ol > limit[d],
+                "{name}: open loop {ol:e} already meets {:e}",
+                limit[d]
+            );
+        }
+    }
+    eprintln!(
+        "true beam LF RMS closed {beam:?}, open {:?}; in-loop error closed {e:?}, open {:?}",
+        open_loop.beam_lf_rms, open_loop.error_rms
     );
 }
 

@@ -1,7 +1,8 @@
 //! The vcan suite's bench tests: the drivers talk over kernel SocketCAN
 //! (`vcan0`, or `BPC_VCAN_IFACE`) to the virtual bench's devices — every board
 //! identified, FD streams from both quadrant boards with gap checking, the
-//! classic decimated stream, the servo closed over the bus in lockstep, a
+//! classic decimated stream, the servo closed over the bus in lockstep (the
+//! requirement judged on the plant's true beam, the in-loop error beside it), a
 //! `candump` log of a session replayed through the stream decoder, and
 //! `bpc sim serve` as a second process. Run by `ci/vcan.sh`:
 //!
@@ -46,12 +47,19 @@ async fn servo_closes_over_vcan_in_lockstep() {
     let s = r.stats;
     assert_eq!((s.missing_samples, s.misaligned, s.lost_periods), (0, 0, 0));
     assert_eq!(r.state, bpc_daq::servo::ServoState::Locked);
+    // The tilt loops (20 Hz) settle within the 3 s run; the 1 Hz shift loops need longer
+    // (`lockstep_loop.rs` judges them over 8 s on the in-process bus). The verdict is the
+    // plant's true beam at the reference plane, 10 Hz low-passed; the in-loop error beside it.
     let (_, tilt) = r.requirement;
-    assert!(
-        r.error_rms[2] < tilt && r.error_rms[3] < tilt,
-        "{:?}",
-        r.error_rms
-    );
+    for d in [2, 3] {
+        assert!(
+            r.beam_lf_rms[d] < tilt && r.error_rms[d] < tilt,
+            "{}: true beam LF RMS {:e}, in-loop error RMS {:e}, requirement {tilt:e}",
+            bpc_daq::servo::DOF_NAMES[d],
+            r.beam_lf_rms[d],
+            r.error_rms[d]
+        );
+    }
 }
 
 async fn a_second_process_serves_the_bench() {

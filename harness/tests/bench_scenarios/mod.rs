@@ -6,6 +6,7 @@
 
 use std::time::Duration;
 
+use bpc_daq::filter::{AnalogZpk, Cascade};
 use bpc_daq::servo::{CorrectorSet, Servo, ServoState, TripConfig};
 use bpc_drivers::adc::codec::{AdcMessage, AdcMode, decode};
 use bpc_drivers::adc::driver::AdcDriver;
@@ -28,6 +29,7 @@ use bpc_sim::virtual_bench::shell::{
     BenchCommand, ShellError, ShellOptions, ShellStats, run_controlled,
 };
 use bpc_sim::virtual_bench::{BenchOptions, ClockMode, PiezoDriver, SerialPort, VirtualBench};
+use num_complex::Complex64;
 use tokio::sync::oneshot;
 
 /// Host link settings for a lockstep bench: the bench's heartbeats follow its
@@ -137,6 +139,23 @@ pub struct RunningBench {
 }
 
 impl RunningBench {
+    /// Run `f` on the bench between two of its events and return what it gives (awaited:
+    /// the bench has run it when this returns, so a SYNC sent after sees its effect).
+    pub async fn with<R: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut VirtualBench) -> R + Send + 'static,
+    ) -> R {
+        let (tx, rx) = oneshot::channel();
+        self.ctl
+            .send(Box::new(move |b: &mut VirtualBench| {
+                let _ = tx.send(f(b));
+                Vec::new()
+            }))
+            .await
+            .expect("the bench takes commands");
+        rx.await.expect("the bench ran the command")
+    }
+
     /// Stop the shell and check it ended cleanly.
     pub async fn stop(self) {
         self.stop.send(()).unwrap();
@@ -248,7 +267,13 @@ pub struct LoopRun {
     pub stats: LoopStats,
     /// Servo state at the end.
     pub state: ServoState,
-    /// RMS of the in-loop error over the last `tail` periods, per DOF (m, m, rad, rad).
+    /// The crew's figure: RMS about the reference (zero) of the plant's true beam at the
+    /// reference plane, low-passed at 10 Hz (2nd-order Butterworth, run from the first
+    /// period), over the last `tail` periods, per DOF (m, m, rad, rad). From the bench's truth
+    /// tap, one sample per period.
+    pub beam_lf_rms: [f64; 4],
+    /// RMS of the in-loop error over the last `tail` periods, per DOF (m, m, rad, rad): small
+    /// by construction when the loop is locked, whatever the beam does; kept beside the truth.
     pub error_rms: [f64; 4],
     /// A hash of every quadrant sample received.
     pub hash: u64,
@@ -277,6 +302,8 @@ pub async fn lockstep_loop(
     if engage {
         servo.engage().unwrap();
     }
+    let cap = periods as usize;
+    bench.with(move |b| b.record_truth(cap)).await;
     let mut sq = [0.0f64; 4];
     let mut hash = 0xcbf2_9ce4_8422_2325u64;
     let first_tail = 1 + periods - tail;
@@ -301,15 +328,50 @@ pub async fn lockstep_loop(
     .await
     .unwrap();
     let state = servo.state();
+    let truth = bench.with(|b| b.take_truth()).await;
     bench.stop().await;
+    assert!(
+        truth.iter().map(|t| t.index).eq(1..=periods),
+        "the truth tap holds {} samples, not one per period 1..={periods}",
+        truth.len()
+    );
+    let mut lp: [Cascade; 4] = std::array::from_fn(|_| low_pass_10hz());
+    let mut beam_sq = [0.0f64; 4];
+    for t in &truth {
+        for d in 0..4 {
+            let y = lp[d].process(t.beam[d]);
+            if t.index >= first_tail {
+                beam_sq[d] += y * y;
+            }
+        }
+    }
     let req = Theory::derive(&Bench::virgo_lab()).lf_requirement;
     LoopRun {
         stats,
         state,
+        beam_lf_rms: beam_sq.map(|s| (s / tail as f64).sqrt()),
         error_rms: sq.map(|s| (s / tail as f64).sqrt()),
         hash,
         requirement: (req.shift_m, req.tilt_rad),
     }
+}
+
+/// The low-frequency band of the requirement: a 10 Hz 2nd-order Butterworth low-pass (unit DC
+/// gain) at the plant's 10 kHz, as `daq/tests/servo_closed_loop.rs` judges the beam.
+fn low_pass_10hz() -> Cascade {
+    let r = 10.0 / 2f64.sqrt();
+    AnalogZpk::from_hz(
+        &[],
+        &[Complex64::new(-r, r), Complex64::new(-r, -r)],
+        (2.0 * std::f64::consts::PI * 10.0).powi(2),
+    )
+    .unwrap()
+    .bilinear(10_000.0, None)
+    .unwrap()
+    .to_sos()
+    .unwrap()
+    .cascade()
+    .unwrap()
 }
 
 /// Grant `n` samples with SYNCs from `first`, then collect from each board the
