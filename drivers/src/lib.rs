@@ -36,6 +36,7 @@ pub mod can;
 pub mod dac;
 pub mod device;
 pub mod error;
+pub mod fuzzing;
 pub mod gcs;
 pub mod selector;
 pub mod serial;

@@ -1,10 +1,13 @@
-//! Fuzz the GCS reply framer and every reply parser with arbitrary bytes.
+//! Fuzz the GCS reply framer, every reply parser and the request decoders with arbitrary
+//! bytes; what parses must survive encode → parse.
 //!
-//! `RUSTC_BOOTSTRAP=1 cargo fuzz run gcs_reply -- -max_total_time=30`
+//! The body is `bpc_drivers::fuzzing::gcs_reply`, which the stable test `drivers/tests/fuzz_bodies.rs`
+//! also runs over the corpus in `drivers/fuzz/corpus/gcs_reply/`. Run: `ci/fuzz.sh` (nightly and
+//! cargo-fuzz), or from `drivers/`: `cargo +nightly fuzz run gcs_reply -- -max_total_time=60`.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let _ = bpc_drivers::gcs::exercise_reply_parsers(data);
+    let _ = bpc_drivers::fuzzing::gcs_reply(data);
 });
