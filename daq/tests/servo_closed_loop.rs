@@ -1,6 +1,8 @@
 //! Closed loop on the virtual bench (default bench, lockstep), issue 6 acceptance:
 //! - the open-loop transfer function measured by injecting noise at the error point gives the
-//!   paper's UGFs (tilt 20 Hz ± 10 %, shift 1 Hz ± 10 %) with PM ≥ 40° and GM ≥ 6 dB;
+//!   loop model's UGFs (themselves the paper's 20 Hz tilt, 1 Hz shift within 2 %) within the
+//!   estimate's own statistical error (3σ from the coherence and the averages) plus 1 % for what
+//!   the model leaves out, with PM ≥ 40° and GM ≥ 6 dB;
 //! - the closed-loop low-frequency RMS at the reference plane meets 4.2 µm / 0.35 µrad where the
 //!   open loop (same seed, servo off) does not.
 //!
@@ -155,12 +157,26 @@ fn measured_open_loop_transfer_functions_give_the_paper_ugfs_and_margins() {
             }
         }
         let m = margins(&f, &ol).unwrap_or_else(|| panic!("{name}: no unity-gain crossing"));
-        println!("{name}: measured {m:?}");
-        let ugf = NOMINAL_UGF_HZ[d];
+        // The model's prediction (corrector × loop model, as `servo_design.rs` checks it against
+        // the paper's nominal UGF): the measurement must agree within its own statistical error.
+        let model = model_margins(d);
+        let sigma = ugf_relative_error(&f, &ol, &ha, &coh, to_after[d].averages(), m.ugf_hz);
+        println!(
+            "{name}: measured {m:?}, model {model:?}, UGF σ {:.2} %",
+            100.0 * sigma
+        );
         assert!(
-            (m.ugf_hz / ugf - 1.0).abs() <= 0.10,
-            "{name}: UGF {} Hz, want {ugf} ± 10 %",
-            m.ugf_hz
+            (model.ugf_hz / NOMINAL_UGF_HZ[d] - 1.0).abs() < 0.02,
+            "{name}: model {model:?}"
+        );
+        let tol = 3.0 * sigma + MODEL_UGF_ACCURACY;
+        assert!(
+            (m.ugf_hz / model.ugf_hz - 1.0).abs() <= tol,
+            "{name}: UGF {} Hz, model {} Hz ± {:.1} % (3σ of the estimate + {:.0} %)",
+            m.ugf_hz,
+            model.ugf_hz,
+            100.0 * tol,
+            100.0 * MODEL_UGF_ACCURACY
         );
         assert!(
             m.phase_margin_deg >= 40.0,
@@ -172,6 +188,63 @@ fn measured_open_loop_transfer_functions_give_the_paper_ugfs_and_margins() {
             .unwrap_or_else(|| panic!("{name}: no phase crossover measured below {hi} Hz"));
         assert!(gm >= 6.0, "{name}: GM {gm} dB");
     }
+}
+
+/// What the loop model leaves out (the piezos' hysteresis taken as its small-signal gain, creep,
+/// the quadrants' nonlinearity at the residual jitter), as a share of the UGF.
+const MODEL_UGF_ACCURACY: f64 = 0.01;
+
+/// Margins of the default corrector of DOF `d` on the loop model of the default bench.
+fn model_margins(d: usize) -> bpc_daq::servo::Margins {
+    let set = bpc_daq::servo::CorrectorSet::default_set();
+    let mut module = set.dofs[d]
+        .module(FS, set.switch_ramp_s, DOF_NAMES[d])
+        .unwrap();
+    module.ramp_gain(set.dofs[d].gain, 0.0).unwrap();
+    let model = servo_common::loop_model(&Bench::virgo_lab(), d);
+    let f: Vec<f64> = (0..6000)
+        .map(|i| 10f64.powf(-2.0 + 5.69 * i as f64 / 6000.0))
+        .filter(|&f| f < FS / 2.0)
+        .collect();
+    let l: Vec<Complex64> = f
+        .iter()
+        .map(|&f| module.response(f) * model.plant_response(f))
+        .collect();
+    margins(&f, &l).unwrap()
+}
+
+/// Relative standard error of a UGF measured as `L = (1 − H)/H` from the H1 estimate `H` with
+/// coherence `γ²` over `n` averages: `σ(ln|H|) = √((1 − γ²)/(2 n γ²))` (Bendat & Piersol),
+/// `σ(ln|L|) = σ(ln|H|) · |1 + 1/L|`, and the UGF moves by `σ(ln|L|)` over the local slope of
+/// `ln|L|` against `ln f`. Taken at the two bins around the crossing (the worse one).
+fn ugf_relative_error(
+    f: &[f64],
+    ol: &[Complex64],
+    ha: &bpc_daq::spectra::cross::ComplexSpectrum,
+    coh: &bpc_daq::spectra::Spectrum,
+    averages: usize,
+    ugf_hz: f64,
+) -> f64 {
+    let i = f
+        .iter()
+        .position(|&x| x >= ugf_hz)
+        .expect("bins above the UGF")
+        .max(1);
+    let slope = (ol[i].norm().ln() - ol[i - 1].norm().ln()) / (f[i] / f[i - 1]).ln();
+    let bin = |fi: f64| {
+        ha.frequency_hz
+            .iter()
+            .position(|&x| x == fi)
+            .expect("a selected bin")
+    };
+    [i - 1, i]
+        .iter()
+        .map(|&k| {
+            let g2 = coh.value[bin(f[k])];
+            let s_h = ((1.0 - g2) / (2.0 * averages as f64 * g2)).sqrt();
+            s_h * (1.0 + 1.0 / ol[k]).norm() / slope.abs()
+        })
+        .fold(0.0, f64::max)
 }
 
 /// RMS about zero (the reference) of the 10 Hz low-passed beam, per DOF, over `seconds`.

@@ -9,7 +9,9 @@ mod servo_common;
 use bpc_daq::servo::output::OutputStage;
 use std::sync::OnceLock;
 
-use bpc_daq::servo::{CorrectorSet, Excitation, Servo, ServoInput, ServoState};
+use bpc_daq::servo::{
+    AXIS_NAMES, CorrectorSet, DOF_NAMES, Excitation, Servo, ServoInput, ServoState,
+};
 use bpc_sim::bench::Bench;
 use proptest::prelude::*;
 use servo_common::servo_config;
@@ -180,14 +182,60 @@ fn alternating_huge_corrections_slew_at_the_limit_and_never_beyond() {
     let finite = (0..1500).filter(|n| n % 7 != 0).count();
     assert_eq!(moved, 4 * finite);
 
-    // A sustained push in one direction walks to the rail at the slew limit and stays.
-    let mut s = new_servo();
-    let push = (0..1500).map(|_| Step {
-        control: [0.0, 0.0, 1e300, 0.0],
-        error: [0.0; 4],
-        segments: None,
-    });
-    check(&mut s, push).unwrap();
-    let v = s.test_points().output_v;
-    assert!(v.contains(&-20.0) || v.contains(&120.0), "{v:?}");
+    // A sustained push on θy walks the axes that drive θy to the rail the driving matrix and
+    // their gains point to, at the slew limit, and leaves the others where a servo without the
+    // push leaves them.
+    let push = |dof: usize, n: usize| {
+        let mut s = new_servo();
+        let steps = (0..n).map(move |_| {
+            let mut control = [0.0; 4];
+            control[dof] = 1e300;
+            Step {
+                control,
+                error: [0.0; 4],
+                segments: None,
+            }
+        });
+        check(&mut s, steps).unwrap();
+        s
+    };
+    let still = {
+        let mut s = new_servo();
+        let steps = (0..1500).map(|_| Step {
+            control: [0.0; 4],
+            error: [0.0; 4],
+            segments: None,
+        });
+        check(&mut s, steps).unwrap();
+        s.test_points().output_v
+    };
+    for dof in 0..4 {
+        let s = push(dof, 1500);
+        let (cfg, v) = (s.config(), s.test_points().output_v);
+        let mut pushed = 0;
+        for a in 0..4 {
+            let d = cfg.driving_matrix[a][dof];
+            let l = &cfg.limits[a];
+            // Mirror tilts = −D · (correction + control): volts move as −D/gain.
+            let want = if d == 0.0 {
+                still[a]
+            } else if -d / cfg.axes[a].gain_rad_per_v > 0.0 {
+                l.v_max
+            } else {
+                l.v_min
+            };
+            pushed += usize::from(d != 0.0);
+            assert_eq!(
+                v[a], want,
+                "push on {}: axis {} (D = {d:e}) at {} V, want {want} V",
+                DOF_NAMES[dof], AXIS_NAMES[a], v[a]
+            );
+        }
+        // Each DOF is driven by the two mirrors' axes of its plane.
+        assert_eq!(
+            pushed, 2,
+            "push on {}: {pushed} axes driven",
+            DOF_NAMES[dof]
+        );
+    }
 }

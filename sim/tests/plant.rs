@@ -96,10 +96,22 @@ fn mean_h(
     n: usize,
     f: impl Fn(&bpc_sim::plant::PlantSample) -> [f64; 4],
 ) -> f64 {
-    (0..n)
+    mean_h_and_error(plant, n, f).0
+}
+
+/// The mean of the normalised horizontal signal over `n` samples and its standard error (the
+/// samples' standard deviation over √n: shot and electronic noise are white).
+fn mean_h_and_error(
+    plant: &mut Plant,
+    n: usize,
+    f: impl Fn(&bpc_sim::plant::PlantSample) -> [f64; 4],
+) -> (f64, f64) {
+    let h: Vec<f64> = (0..n)
         .map(|_| normalised_h(f(plant.step([50.0; 4]))))
-        .sum::<f64>()
-        / n as f64
+        .collect();
+    let mean = h.iter().sum::<f64>() / n as f64;
+    let var = h.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+    (mean, (var / n as f64).sqrt())
 }
 
 #[test]
@@ -113,22 +125,34 @@ fn quadrant_signals_follow_the_exact_with_gap_gains() {
     faults.beam_offset.x_m = shift;
     plant.set_faults(faults);
     let nf = mean_h(&mut plant, 2000, |s| s.nf_v);
-    let ff_from_shift = mean_h(&mut plant, 2000, |s| s.ff_v);
+    let (ff_from_shift, ff_se) = mean_h_and_error(&mut plant, 2000, |s| s.ff_v);
     // NF: gain × K sign (the image is inverted).
     let want = -t.s_nf_per_m.x.with_gap_sum * shift;
     assert!((nf / want - 1.0).abs() < 2e-3, "{nf} vs {want}");
-    // FF sees only its small x-leak.
-    assert!(ff_from_shift.abs() < 0.02 * want.abs());
+    // FF sees its x-leak, the theory's signed FF_hor/x (the FF path's A element through the FF
+    // slope), within the gains' linearisation accuracy (2e-3, above) and 5 standard errors of
+    // the mean (the quadrant's noise).
+    let leak = t.sensing_matrix.0[2][0] * shift;
+    assert!(
+        (ff_from_shift - leak).abs() < 2e-3 * leak.abs() + 5.0 * ff_se,
+        "FF from a shift {ff_from_shift:e} ± {ff_se:e} vs the theory's leak {leak:e}"
+    );
 
     let tilt = 1e-6;
     let mut faults = PlantFaults::default();
     faults.beam_offset.theta_y_rad = tilt;
     plant.set_faults(faults);
     let ff = mean_h(&mut plant, 2000, |s| s.ff_v);
-    let nf_from_tilt = mean_h(&mut plant, 2000, |s| s.nf_v);
+    let (nf_from_tilt, nf_se) = mean_h_and_error(&mut plant, 2000, |s| s.nf_v);
     let want = t.s_ff_per_rad.x.with_gap_sum * tilt;
     assert!((ff / want - 1.0).abs() < 2e-3, "{ff} vs {want}");
-    assert!(nf_from_tilt.abs() < 1e-3 * want.abs());
+    // NF sees its θ-leak, the theory's signed NF_hor/θy (zero: the NF lens images the
+    // reference plane), likewise.
+    let leak = t.sensing_matrix.0[0][2] * tilt;
+    assert!(
+        (nf_from_tilt - leak).abs() < 2e-3 * leak.abs() + 5.0 * nf_se,
+        "NF from a tilt {nf_from_tilt:e} ± {nf_se:e} vs the theory's leak {leak:e}"
+    );
 }
 
 #[test]
