@@ -16,12 +16,17 @@ deterministic pseudo-random spread. Re-run after changing the points:
 import math
 import os
 import random
+import sys
 
 import mpmath
 
 mpmath.mp.dps = 50
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
-OUT = os.path.join(ROOT, "fixtures", "mpmath", "erf.csv")
+# `--out DIR` writes DIR/erf.csv instead (ci/check-fixtures.sh regenerates into a scratch directory).
+OUT = os.path.join(
+    sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else os.path.join(ROOT, "fixtures", "mpmath"),
+    "erf.csv",
+)
 
 
 def points():

@@ -15,13 +15,19 @@ numpy/SciPy versions reproduces the files byte for byte.
 import json
 import math
 import os
+import sys
 
 import numpy as np
 import scipy
 import scipy.signal as sig
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
-OUT = os.path.join(ROOT, "fixtures", "scipy")
+# `--out DIR` writes elsewhere (ci/check-fixtures.sh regenerates into a scratch directory).
+OUT = (
+    sys.argv[sys.argv.index("--out") + 1]
+    if "--out" in sys.argv
+    else os.path.join(ROOT, "fixtures", "scipy")
+)
 FS = 1000.0
 N = 4096
 
