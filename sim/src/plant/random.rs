@@ -892,10 +892,11 @@ mod tests {
     // The stream is part of the plant's contract (recorded runs replay from their
     // seed), so it is pinned: the exact bits of seed 0's deviates 0..4, 255, 256
     // and 999 as this code produced them on x86-64. A change of algorithm, table
-    // or libm that moves any bit fails here. Deviates 0..4 were also re-derived
-    // independently (a short Python script: SplitMix64, xoshiro256++ with jumps,
-    // the table bisection with Python's own exp/log), which agrees to 1e-14;
-    // the last bits differ, as expected when the tables come from another exp/log.
+    // or libm that moves any bit fails here. Deviates 0..4 are also re-derived
+    // independently by `ci/noise_reference.py` (SplitMix64, xoshiro256++ with jumps,
+    // the table bisection with Python's own exp/log/erfc), which must agree to 1e-14
+    // (`ci/check-fixtures.sh` checks it); the last bits may differ where the tables
+    // come from another exp/log.
     #[test]
     fn seed_zero_stream_is_pinned() {
         let xs = sample(0, 1000);
