@@ -65,6 +65,11 @@ cd "$root/drivers/fuzz"
 # Its own target directory: sanitizer builds share nothing with the workspace's.
 export CARGO_TARGET_DIR="$target/fuzz"
 echo "fuzz.sh: cargo-fuzz $(cargo "${toolchain[@]}" fuzz --version | awk '{print $2}') on $what, ${seconds} s per target"
+# Input size caps: a SHOT line is at most 256 bytes and a GCS reply a few lines, so 512 bytes
+# hold several whole exchanges; a CAN record is at most 70 bytes, so 1024 hold a dozen frames.
+# (libFuzzer's default grows to 4096, which only makes every execution longer.)
+declare -A max_len=([adc_decode]=1024 [dac_decode]=1024 [gcs_reply]=512 [shot_reply]=512
+    [candump_line]=512)
 status=0
 declare -A execs result
 for t in "${targets[@]}"; do
@@ -76,7 +81,8 @@ for t in "${targets[@]}"; do
     echo "==> $t (log: $log)"
     set +e
     cargo "${toolchain[@]}" fuzz run "$t" "${dirs[@]}" -- \
-        -max_total_time="$seconds" -print_final_stats=1 -rss_limit_mb=2048 >"$log" 2>&1
+        -max_total_time="$seconds" -max_len="${max_len[$t]}" -print_final_stats=1 \
+        -rss_limit_mb=2048 >"$log" 2>&1
     rc=$?
     set -e
     n="$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -n 1)"

@@ -22,6 +22,42 @@ impl Drop for Serve {
     }
 }
 
+/// Real time, real I/O: these bound a hang, named so a timeout says what it waited for. They
+/// are generous (the process is ready in well under a second; a reply takes microseconds).
+const READY_TIMEOUT: Duration = Duration::from_secs(60);
+/// A request's deadline over the served pseudo-terminals.
+const REQUEST_TIMEOUT: Duration = Duration::from_secs(5);
+/// How long the GCS axis may take to report on target (it settles in 25 ms of bench time).
+const ON_TARGET_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// The lines `bpc sim serve` prints before `ready`; fails if it ends first or says nothing
+/// for [`READY_TIMEOUT`].
+fn until_ready(stdout: std::process::ChildStdout) -> Vec<String> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines() {
+            if tx.send(line).is_err() {
+                return;
+            }
+        }
+    });
+    let mut announced = Vec::new();
+    loop {
+        match rx.recv_timeout(READY_TIMEOUT) {
+            Ok(Ok(line)) if line == "ready" => return announced,
+            Ok(Ok(line)) => announced.push(line),
+            Ok(Err(e)) => panic!("reading bpc sim serve's output: {e} (so far: {announced:?})"),
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                panic!("bpc sim serve ended before `ready`; it said {announced:?}")
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => panic!(
+                "waiting for bpc sim serve's `ready`: nothing for {READY_TIMEOUT:?}; it said \
+                 {announced:?}"
+            ),
+        }
+    }
+}
+
 #[tokio::test]
 async fn a_driver_process_talks_to_the_served_bench() {
     let dir = std::env::temp_dir().join(format!("bpc-sim-serve-{}", std::process::id()));
@@ -42,15 +78,8 @@ async fn a_driver_process_talks_to_the_served_bench() {
         .expect("start bpc sim serve");
     let stdout = child.stdout.take().unwrap();
     let serve = Serve(child);
-    // Wait for the announcement, line by line (an event, not a delay).
-    let mut announced = Vec::new();
-    for line in BufReader::new(stdout).lines() {
-        let line = line.unwrap();
-        if line == "ready" {
-            break;
-        }
-        announced.push(line);
-    }
+    // Wait for the announcement, line by line (an event, not a delay), within a bound.
+    let announced = until_ready(stdout);
     assert!(
         announced.iter().any(|l| l.contains("stage-shot")),
         "{announced:?}"
@@ -65,7 +94,7 @@ async fn a_driver_process_talks_to_the_served_bench() {
         },
         // The served bench's stage, with real-time request deadlines.
         ShotConfig {
-            request_timeout: Duration::from_secs(5),
+            request_timeout: REQUEST_TIMEOUT,
             ..stage_driver_config(&Bench::virgo_lab().plant.unwrap().stage)
         },
     )
@@ -79,7 +108,7 @@ async fn a_driver_process_talks_to_the_served_bench() {
             baud: 115200,
         },
         GcsConfig {
-            request_timeout: Duration::from_secs(5),
+            request_timeout: REQUEST_TIMEOUT,
             ..GcsConfig::e727_tip_tilt()
         },
     )
@@ -87,9 +116,16 @@ async fn a_driver_process_talks_to_the_served_bench() {
     assert_eq!(gcs.identify().await.unwrap().model, "E-727");
     gcs.set_servo(Axis::Y, true).await.unwrap();
     gcs.move_to(Axis::Y, -80e-6).await.unwrap();
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    let deadline = tokio::time::Instant::now() + ON_TARGET_TIMEOUT;
+    let mut polls = 0u64;
     while !gcs.on_target(Axis::Y).await.unwrap() {
-        assert!(tokio::time::Instant::now() < deadline, "never on target");
+        polls += 1;
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "waiting for the served Pzt1 Y axis on target at -80 µrad: not within \
+             {ON_TARGET_TIMEOUT:?} ({polls} ONT? polls), position {:?}",
+            gcs.position(Axis::Y).await
+        );
     }
     assert!((gcs.position(Axis::Y).await.unwrap() + 80e-6).abs() < 0.5e-6);
     drop(serve);

@@ -1,6 +1,7 @@
 //! The real drivers of `bpc-drivers` against the virtual GCS and SHOT
 //! controllers, over `tokio::io::duplex` with paused (virtual) tokio time, and
-//! once each over a real pseudo-terminal pair in real time.
+//! once each over a real pseudo-terminal pair (real I/O, the plant stepped per
+//! request: injected time there too).
 //!
 //! The test shell below is deliberately small (the production shell is the
 //! virtual bench's): one task per device port pumps host bytes into
@@ -78,7 +79,17 @@ enum Port {
 }
 
 /// Pump bytes between a device end and the device until the host hangs up.
-fn serve<S>(mut stream: S, rig: Shared, port: Port)
+fn serve<S>(stream: S, rig: Shared, port: Port)
+where
+    S: AsyncRead + AsyncWrite + Unpin + Send + 'static,
+{
+    serve_stepped(stream, rig, port, 0);
+}
+
+/// [`serve`], stepping the plant `samples_per_line` samples for every line terminator (LF) the
+/// host sends, before the device reads it: virtual time advances with the requests, not with
+/// the wall clock, whatever the chunking of the bytes (0: a clock task steps the plant).
+fn serve_stepped<S>(mut stream: S, rig: Shared, port: Port, samples_per_line: usize)
 where
     S: AsyncRead + AsyncWrite + Unpin + Send + 'static,
 {
@@ -92,6 +103,10 @@ where
             let reply = {
                 let mut r = rig.lock().unwrap();
                 let r = &mut *r;
+                let lines = buf[..n].iter().filter(|&&b| b == b'\n').count();
+                for _ in 0..lines * samples_per_line {
+                    r.sample();
+                }
                 match port {
                     Port::Gcs => r.gcs.receive(&buf[..n], r.now),
                     Port::Shot => r.shot.receive(&buf[..n], r.now, r.plant.stage_mut()),
@@ -476,28 +491,38 @@ async fn shot_silent_controller_times_out_and_garbage_loses_no_reply() {
 
 // ---------------------------------------------------------------- pseudo-terminals
 
-/// Real time: the tty layer delivers bytes asynchronously, so the clock runs
-/// on the wall clock here (ticks of 1 ms, ten samples each).
+/// Real I/O on injected time: the tty layer delivers bytes asynchronously, so tokio's clock is
+/// not paused (a paused clock could run a driver's deadline out while the bytes are in flight);
+/// the plant does not follow the wall clock either: it steps [`PTY_SAMPLES_PER_LINE`] samples
+/// per request line, so what the devices do depends only on the requests. The drivers'
+/// real-time deadlines are generous ([`PTY_REQUEST_TIMEOUT`]) and only hit on failure.
 #[cfg(unix)]
 mod pty {
     use super::*;
     use tokio_serial::SerialStream;
 
+    /// Virtual time per request line: 10 ms of the 10 kHz plant.
+    const PTY_SAMPLES_PER_LINE: usize = 100;
+    /// A request's deadline over the pseudo-terminal (real time; a reply takes microseconds).
+    const PTY_REQUEST_TIMEOUT: Duration = Duration::from_secs(10);
+    /// `ONT?` polls allowed for a move (0.5 s of plant time at 10 ms a line, several lines per
+    /// poll: the controller is within 0.1 µrad and on target by 25 ms).
+    const MAX_ON_TARGET_POLLS: usize = 50;
+
     fn pty_rig(port: Port) -> (Shared, BoxedStream) {
         let rig = Arc::new(Mutex::new(Rig::new(20, 0.0)));
         let (host, device) = SerialStream::pair().unwrap();
-        serve(device, rig.clone(), port);
-        run_clock(rig.clone());
+        serve_stepped(device, rig.clone(), port, PTY_SAMPLES_PER_LINE);
         (rig, Box::new(host))
     }
 
     #[tokio::test]
     async fn gcs_closed_loop_over_a_pseudo_terminal() {
-        let (_rig, host) = pty_rig(Port::Gcs);
+        let (rig, host) = pty_rig(Port::Gcs);
         let mut d = GcsDriver::new(
             once(host),
             GcsConfig {
-                request_timeout: Duration::from_secs(10),
+                request_timeout: PTY_REQUEST_TIMEOUT,
                 ..GcsConfig::e727_tip_tilt()
             },
         )
@@ -505,10 +530,17 @@ mod pty {
         assert_eq!(d.identify().await.unwrap().model, "E-727");
         d.set_servo(Axis::Y, true).await.unwrap();
         d.move_to(Axis::Y, 200e-6).await.unwrap();
-        // Poll over the wire as a host would; the plant runs meanwhile.
-        let deadline = Instant::now() + Duration::from_secs(5);
+        // Poll over the wire as a host would; each request moves the plant on.
+        let mut polls = 0;
         while !d.on_target(Axis::Y).await.unwrap() {
-            assert!(Instant::now() < deadline, "never on target");
+            polls += 1;
+            assert!(
+                polls < MAX_ON_TARGET_POLLS,
+                "waiting for the Y axis on target at 200 µrad: not after {polls} ONT? polls \
+                 ({:.0} ms of plant time), position {:?}",
+                rig.lock().unwrap().now.as_secs_f64() * 1e3,
+                d.position(Axis::Y).await
+            );
         }
         let y = d.position(Axis::Y).await.unwrap();
         assert!((y - 200e-6).abs() < 1e-7, "{y}");
@@ -518,11 +550,11 @@ mod pty {
     async fn shot_move_over_a_pseudo_terminal() {
         let (rig, host) = pty_rig(Port::Shot);
         let cfg = ShotConfig {
-            request_timeout: Duration::from_secs(10),
+            request_timeout: PTY_REQUEST_TIMEOUT,
             ..shot_config()
         };
         let mut d = ShotDriver::new(once(host), cfg).unwrap();
-        // 0.2 mm at 2 mm/s: 0.1 s of real time.
+        // 0.2 mm at 2 mm/s: 0.1 s of plant time, about ten `!:` polls.
         d.move_absolute(0.0002).await.unwrap();
         assert_eq!(d.position().await.unwrap(), 0.0002);
         assert_eq!(rig.lock().unwrap().plant.stage().position_pulses(), 200);

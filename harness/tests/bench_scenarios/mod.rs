@@ -197,6 +197,10 @@ pub fn serve_lockstep(
     RunningBench { stop, ctl, shell }
 }
 
+/// How long `bpc sim serve` may take to say `ready` (well under a second on the host; the
+/// vcan guest under load is slower).
+pub const SERVE_READY_TIMEOUT: Duration = Duration::from_secs(120);
+
 /// `bpc sim serve` in a second process, killed when dropped.
 pub struct Serve {
     child: std::process::Child,
@@ -206,9 +210,11 @@ pub struct Serve {
 
 impl Serve {
     /// Start `bpc sim serve ARGS` and wait until it says `ready` (an event,
-    /// not a delay).
+    /// not a delay), failing with what it said if that takes longer than
+    /// [`SERVE_READY_TIMEOUT`] (a guest kernel under load included).
     pub fn start(args: &[&str]) -> Serve {
         use std::io::{BufRead, BufReader};
+        use std::sync::mpsc::RecvTimeoutError;
         let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_bpc"))
             .args(["sim", "serve"])
             .args(args)
@@ -220,18 +226,33 @@ impl Serve {
             child,
             announced: Vec::new(),
         };
-        for line in BufReader::new(stdout).lines() {
-            let line = line.expect("bpc sim serve's output");
-            if line == "ready" {
-                return serve;
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines() {
+                if tx.send(line).is_err() {
+                    return;
+                }
             }
-            serve.announced.push(line);
+        });
+        loop {
+            match rx.recv_timeout(SERVE_READY_TIMEOUT) {
+                Ok(Ok(line)) if line == "ready" => return serve,
+                Ok(Ok(line)) => serve.announced.push(line),
+                Ok(Err(e)) => panic!("bpc sim serve's output: {e}"),
+                Err(RecvTimeoutError::Disconnected) => {
+                    let status = serve.child.wait();
+                    panic!(
+                        "bpc sim serve ended before `ready` ({status:?}): {:?}",
+                        serve.announced
+                    );
+                }
+                Err(RecvTimeoutError::Timeout) => panic!(
+                    "waiting for bpc sim serve's `ready`: nothing for {SERVE_READY_TIMEOUT:?}; \
+                     it said {:?}",
+                    serve.announced
+                ),
+            }
         }
-        let status = serve.child.wait();
-        panic!(
-            "bpc sim serve ended before `ready` ({status:?}): {:?}",
-            serve.announced
-        );
     }
 }
 
