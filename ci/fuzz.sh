@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Fuzz every decoder of bpc-drivers with cargo-fuzz (libFuzzer + AddressSanitizer) for a given
-# time per target, and print the executions each target got.
+# Fuzz every decoder of bpc-drivers with cargo-fuzz (libFuzzer) for a given time per target, and
+# print the executions each target got.
 #
 #   ci/fuzz.sh [--seconds N] [--min-execs N] [--allow-missing] [TARGET...]
 #
@@ -9,6 +9,9 @@
 # --min-execs N    the goal per target (default 1000000): fewer is reported and exits 3
 # --allow-missing  without cargo-fuzz or a toolchain that takes -Z flags, say so and exit 0
 #                  (otherwise that is exit 2)
+# --sanitizer S    none (default) or address: the workspace forbids `unsafe`, so AddressSanitizer
+#                  finds nothing a panic would not, and its allocator makes the allocation-heavy
+#                  text parsers ~10x slower; debug assertions (overflow checks) stay on either way
 #
 # The bodies are `bpc_drivers::fuzzing::<target>`, which `drivers/tests/fuzz_bodies.rs` also runs
 # on stable in every `cargo test`. Each run starts from the committed seeds
@@ -18,7 +21,7 @@
 # copy the input into drivers/fuzz/regressions/<target>/ so the stable test keeps it fixed.
 #
 # Toolchain: nightly when rustup has it, else the default toolchain with RUSTC_BOOTSTRAP=1
-# (cargo-fuzz needs -Zsanitizer). cargo-fuzz: `cargo install cargo-fuzz`.
+# (cargo-fuzz passes -Z flags). cargo-fuzz: `cargo install cargo-fuzz`.
 # Exit: 0 clean (and every target at its goal), 1 a crash or a build failure, 2 no fuzzer,
 # 3 clean but a target below --min-execs.
 set -euo pipefail
@@ -27,12 +30,14 @@ target="${CARGO_TARGET_DIR:-$root/target}"
 seconds="${FUZZ_SECONDS:-60}"
 min_execs=1000000
 allow_missing=0
+sanitizer=none
 targets=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --seconds) seconds="$2"; shift 2 ;;
         --min-execs) min_execs="$2"; shift 2 ;;
         --allow-missing) allow_missing=1; shift ;;
+        --sanitizer) sanitizer="$2"; shift 2 ;;
         -h|--help) sed -n '2,24p' "$0"; exit 0 ;;
         -*) echo "fuzz.sh: unknown option $1" >&2; exit 2 ;;
         *) targets+=("$1"); shift ;;
@@ -64,7 +69,7 @@ cargo "${toolchain[@]}" fuzz --version >/dev/null 2>&1 || missing "cargo-fuzz is
 cd "$root/drivers/fuzz"
 # Its own target directory: sanitizer builds share nothing with the workspace's.
 export CARGO_TARGET_DIR="$target/fuzz"
-echo "fuzz.sh: cargo-fuzz $(cargo "${toolchain[@]}" fuzz --version | awk '{print $2}') on $what, ${seconds} s per target"
+echo "fuzz.sh: cargo-fuzz $(cargo "${toolchain[@]}" fuzz --version | awk '{print $2}') on $what, sanitizer $sanitizer, ${seconds} s per target"
 # Input size caps: a SHOT line is at most 256 bytes and a GCS reply a few lines, so 512 bytes
 # hold several whole exchanges; a CAN record is at most 70 bytes, so 1024 hold a dozen frames.
 # (libFuzzer's default grows to 4096, which only makes every execution longer.)
@@ -80,7 +85,7 @@ for t in "${targets[@]}"; do
     log="$target/fuzz-$t.log"
     echo "==> $t (log: $log)"
     set +e
-    cargo "${toolchain[@]}" fuzz run "$t" "${dirs[@]}" -- \
+    cargo "${toolchain[@]}" fuzz run --sanitizer "$sanitizer" "$t" "${dirs[@]}" -- \
         -max_total_time="$seconds" -max_len="${max_len[$t]}" -print_final_stats=1 \
         -rss_limit_mb=2048 >"$log" 2>&1
     rc=$?

@@ -209,7 +209,7 @@ fn alternating_huge_corrections_slew_at_the_limit_and_never_beyond() {
         check(&mut s, steps).unwrap();
         s.test_points().output_v
     };
-    for dof in 0..4 {
+    for (dof, dof_name) in DOF_NAMES.iter().enumerate() {
         let s = push(dof, 1500);
         let (cfg, v) = (s.config(), s.test_points().output_v);
         let mut pushed = 0;
@@ -227,15 +227,11 @@ fn alternating_huge_corrections_slew_at_the_limit_and_never_beyond() {
             pushed += usize::from(d != 0.0);
             assert_eq!(
                 v[a], want,
-                "push on {}: axis {} (D = {d:e}) at {} V, want {want} V",
-                DOF_NAMES[dof], AXIS_NAMES[a], v[a]
+                "push on {dof_name}: axis {} (D = {d:e}) at {} V, want {want} V",
+                AXIS_NAMES[a], v[a]
             );
         }
         // Each DOF is driven by the two mirrors' axes of its plane.
-        assert_eq!(
-            pushed, 2,
-            "push on {}: {pushed} axes driven",
-            DOF_NAMES[dof]
-        );
+        assert_eq!(pushed, 2, "push on {dof_name}: {pushed} axes driven");
     }
 }

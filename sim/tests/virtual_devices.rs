@@ -534,12 +534,15 @@ mod pty {
         let mut polls = 0;
         while !d.on_target(Axis::Y).await.unwrap() {
             polls += 1;
-            assert!(
-                polls < MAX_ON_TARGET_POLLS,
+            if polls < MAX_ON_TARGET_POLLS {
+                continue;
+            }
+            // Read the clock before asking (the device task needs the lock to answer).
+            let ms = rig.lock().unwrap().now.as_secs_f64() * 1e3;
+            let position = d.position(Axis::Y).await;
+            panic!(
                 "waiting for the Y axis on target at 200 µrad: not after {polls} ONT? polls \
-                 ({:.0} ms of plant time), position {:?}",
-                rig.lock().unwrap().now.as_secs_f64() * 1e3,
-                d.position(Axis::Y).await
+                 ({ms:.0} ms of plant time), position {position:?}"
             );
         }
         let y = d.position(Axis::Y).await.unwrap();
