@@ -11,24 +11,24 @@
 //!
 //! # Fuzzing
 //!
-//! `drivers/fuzz` is a `cargo fuzz` crate, outside the workspace (it needs
-//! nightly-only sanitizer flags, which `RUSTC_BOOTSTRAP=1` unlocks on stable).
-//! Every decoder has a target, and each calls the same functions the "never
-//! panics" property tests use:
+//! [`fuzzing`] holds the bodies of the fuzz targets as plain functions: `drivers/fuzz` (a
+//! `cargo fuzz` crate outside the workspace; it needs nightly-only flags, which
+//! `RUSTC_BOOTSTRAP=1` unlocks on stable) runs them under libFuzzer (`ci/fuzz.sh`), and
+//! `drivers/tests/fuzz_bodies.rs` runs them on stable in every `cargo test` over the committed
+//! seeds (`drivers/fuzz/seeds/`), the regressions (`drivers/fuzz/regressions/`) and seeded
+//! random and mutated inputs:
 //!
 //! | target | decoder |
 //! |---|---|
-//! | `adc_decode` | [`adc::codec::decode`] on frames from [`can::fuzzing::frames_from_bytes`] |
-//! | `dac_decode` | [`dac::codec::decode`], likewise |
-//! | `gcs_reply` | [`gcs::exercise_reply_parsers`] (framer and every reply parser) |
-//! | `shot_reply` | [`shot::exercise_reply_parsers`] |
+//! | `adc_decode` | [`adc::codec::decode`] on frames from [`can::fuzzing::frames_from_bytes`], then reassembly |
+//! | `dac_decode` | [`dac::codec::decode`], likewise; setpoints and readback round-trip |
+//! | `gcs_reply` | [`gcs::exercise_reply_parsers`]; replies and requests round-trip |
+//! | `shot_reply` | [`shot::exercise_reply_parsers`]; replies and requests round-trip |
 //! | `candump_line` | [`can::candump::parse_line`] (and the format/parse round trip) |
 //!
 //! ```text
-//! cargo install cargo-fuzz
-//! cd drivers/fuzz
-//! RUSTC_BOOTSTRAP=1 cargo fuzz run adc_decode -- -max_total_time=30
-//! RUSTC_BOOTSTRAP=1 cargo fuzz run gcs_reply -- -max_total_time=30
+//! ci/fuzz.sh --seconds 60            # every target, executions printed
+//! ci/fuzz.sh --seconds 600 gcs_reply
 //! ```
 
 pub mod adc;
