@@ -104,7 +104,9 @@ fn print(tf: &LoopTf, verdicts: &[Verdict]) {
 }
 
 /// Swept sine at the error point of `dof` on the default bench; every verdict
-/// passes and the measured UGF is within 10 % of the corrector file's design.
+/// passes, the measured UGF is within 10 % of the corrector file's design (the
+/// procedure's limit) and within its own statistical error (3σ) + 1 % of the
+/// loop model's.
 async fn swept_sine_meets_the_design(name: &'static str, dof: usize, plan: SweptSinePlan) {
     let settle_s = if dof < 2 { 2.0 } else { 0.2 };
     let (bench, mut rig, next) = locked(name, 31 + dof as u64, settle_s).await;
@@ -138,6 +140,37 @@ async fn swept_sine_meets_the_design(name: &'static str, dof: usize, plan: Swept
         "{}: UGF {} Hz vs {design}",
         DOF_NAMES[dof],
         m.ugf_hz
+    );
+    // Tighter, from the measurement's own error: the model's UGF (itself the design's within
+    // 2 %), within 3σ of the estimate — the lock-in's relative σ of |L| at the two points
+    // around the crossing over the local slope of ln|L| against ln f — plus 1 % for what the
+    // model leaves out (hysteresis as its small-signal gain, creep).
+    let model_ugf = tf.model_margins.as_ref().expect("model margins").ugf_hz;
+    assert!(
+        (model_ugf / design - 1.0).abs() < 0.02,
+        "model UGF {model_ugf}"
+    );
+    let above = tf
+        .points
+        .iter()
+        .position(|p| p.frequency_hz >= m.ugf_hz)
+        .expect("points above the UGF")
+        .max(1);
+    let (a, b) = (&tf.points[above - 1], &tf.points[above]);
+    let slope =
+        (b.magnitude_db - a.magnitude_db) / 20.0 / (b.frequency_hz / a.frequency_hz).log10();
+    let sigma = a
+        .relative_sigma
+        .unwrap_or(1.0)
+        .max(b.relative_sigma.unwrap_or(1.0))
+        / slope.abs();
+    let tol = 3.0 * sigma + 0.01;
+    assert!(
+        (m.ugf_hz / model_ugf - 1.0).abs() <= tol,
+        "{}: UGF {} Hz vs the model's {model_ugf} Hz ± {:.2} %",
+        DOF_NAMES[dof],
+        m.ugf_hz,
+        100.0 * tol
     );
     assert!(tf.points.iter().all(|p| p.good), "{:?}", tf.points);
     for p in &tf.points {
