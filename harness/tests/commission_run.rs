@@ -173,8 +173,9 @@ fn the_default_run_passes_and_its_directory_holds_what_was_measured() {
         "{md}"
     );
 
-    // The loops: measured UGFs within 10 % of the corrector file's design, and the
-    // measured open loop within 1 dB / 5° of the model at every good point.
+    // The loops: measured UGFs within 10 % of the corrector file's design (the procedure's
+    // limit) and close to the model's (below), and the measured open loop within 1 dB / 5° of
+    // the model at every good point.
     let l = json(&dir.join("loop.json"));
     let design = [1.0, 1.0, 20.0, 20.0];
     for tf in l["swept_sine"].as_array().unwrap() {
@@ -185,6 +186,36 @@ fn the_default_run_passes_and_its_directory_holds_what_was_measured() {
             .unwrap();
         let ugf = tf["measured_margins"]["ugf_hz"].as_f64().unwrap();
         assert!(within(ugf, design[d], 0.10), "{dof}: UGF {ugf}");
+        // And the model's UGF (the design's within 2 %) within 3σ of the swept sine's estimate
+        // (the lock-in's relative σ of |L| around the crossing over the slope of ln|L|) + 1 %
+        // for what the model leaves out.
+        let model_ugf = tf["model_margins"]["ugf_hz"].as_f64().unwrap();
+        assert!(
+            within(model_ugf, design[d], 0.02),
+            "{dof}: model UGF {model_ugf}"
+        );
+        let pts: Vec<&Value> = tf["points"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|p| p["good"] == true)
+            .collect();
+        let above = pts
+            .iter()
+            .position(|p| p["frequency_hz"].as_f64().unwrap() >= ugf)
+            .expect("points above the UGF")
+            .max(1);
+        let num = |p: &Value, k: &str| p[k].as_f64().unwrap();
+        let (a, b) = (pts[above - 1], pts[above]);
+        let slope = (num(b, "magnitude_db") - num(a, "magnitude_db"))
+            / 20.0
+            / (num(b, "frequency_hz") / num(a, "frequency_hz")).log10();
+        let sigma = num(a, "relative_sigma").max(num(b, "relative_sigma")) / slope.abs();
+        assert!(
+            within(ugf, model_ugf, 3.0 * sigma + 0.01),
+            "{dof}: UGF {ugf} vs the model's {model_ugf} ± {:.2} %",
+            100.0 * (3.0 * sigma + 0.01)
+        );
         let mut good = 0;
         for p in tf["points"].as_array().unwrap() {
             if p["good"] == true {
