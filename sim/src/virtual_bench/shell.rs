@@ -164,10 +164,7 @@ pub async fn run_reporting<B: CanBus>(
         // Send what is waiting: first what the core returned, then the boards'
         // bounded FIFOs, until the next tick is due (virtual time keeps up with
         // the clock; what the bus cannot carry stays in the FIFOs, which drop).
-        loop {
-            let Some(f) = direct.pop_front().or_else(|| bench.pop_tx()) else {
-                break;
-            };
+        while let Some(f) = direct.pop_front().or_else(|| bench.pop_tx()) {
             match can.send(&f).await {
                 Ok(()) => stats.frames_out += 1,
                 Err(_) => stats.bus_errors += 1,
