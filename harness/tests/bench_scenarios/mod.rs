@@ -417,7 +417,9 @@ pub async fn boards_identify_stream_and_log(mut open: impl FnMut() -> AnyCanBus,
     // candump log of the NF session, written out, read back, and replayed
     // through the stream decoder: the same blocks come out.
     let log = nf.bus().to_log();
-    let lines = parse_log(&log).unwrap();
+    let parsed = parse_log(&log);
+    assert!(parsed.rejected.is_empty(), "{:?}", parsed.rejected);
+    let lines = parsed.lines;
     assert_eq!(lines.len(), nf.bus().entries().len());
     assert!(lines.iter().all(|l| l.interface == interface));
     let mut re = Reassembler::new(1);
@@ -428,7 +430,8 @@ pub async fn boards_identify_stream_and_log(mut open: impl FnMut() -> AnyCanBus,
         if *dir != Direction::Rx {
             continue;
         }
-        if let Ok(AdcMessage::Stream(node, f)) = decode(&line.frame) {
+        let frame = line.frame.as_data().expect("the recorder logs data frames");
+        if let Ok(AdcMessage::Stream(node, f)) = decode(frame) {
             assert_eq!(node, NodeId::NF);
             if !started {
                 re.on_start();
