@@ -28,6 +28,9 @@ VCAN_SUITE=(
   "-p bpc-drivers --features vcan --test vcan_smoke"
   "-p bpc-drivers --features vcan --test can_conformance"
   "-p bpc-drivers --features vcan --test vcan_drivers"
+  # vcan2's real-sized transmit queue (ENOBUFS back-pressure) and candump logs
+  # written by can-utils.
+  "-p bpc-drivers --features vcan --test vcan_real_bus"
   "-p bpc-harness --features vcan --test vcan_bench"
   # `bpc commission` against `bpc sim serve`, two processes over vcan0 (the
   # short procedure: the UML guest has one CPU).
@@ -38,9 +41,16 @@ VCAN_SUITE=(
   "-p bpc-daqd --features vcan --test vcan_daqd"
 )
 # Interfaces made for the suite, and their settings (CAN FD needs mtu 72).
-VCAN_IFACES=(vcan0 vcan1)
+VCAN_IFACES=(vcan0 vcan1 vcan2)
 VCAN_MTU=72
 VCAN_TXQUEUELEN=10000
+# vcan2 has a real can0's transmit queue: txqueuelen 10 in front of a link
+# that drains at a bus's pace (netem: 1 Mbit/s of frame bytes, at most 10
+# frames queued), so a sender that outpaces it gets ENOBUFS from the kernel as
+# on hardware. vcan alone never fills its queue (its transmit is immediate).
+VCAN_SHAPED_IFACE=vcan2
+VCAN_SHAPED_TXQUEUELEN=10
+VCAN_SHAPED_QDISC=(netem rate 1mbit limit 10)
 # Socket receive buffers inside the guest: vcan drops frames to a lagging
 # reader under the default limits.
 VCAN_RMEM_BYTES=16777216
@@ -83,16 +93,35 @@ native_vcan_up() {
     # use) are left alone; others are configured, which needs root.
     if ! vcan_ready "$ifc"; then
       ip link set dev "$ifc" down 2>/dev/null || true
-      ip link set dev "$ifc" mtu "$VCAN_MTU" txqueuelen "$VCAN_TXQUEUELEN" 2>/dev/null || true
+      ip link set dev "$ifc" mtu "$VCAN_MTU" txqueuelen "$(vcan_txqueuelen "$ifc")" 2>/dev/null || true
       ip link set dev "$ifc" up 2>/dev/null || true
+    fi
+    if [ "$ifc" = "$VCAN_SHAPED_IFACE" ] && ! vcan_shaped "$ifc"; then
+      ip link set dev "$ifc" txqueuelen "$VCAN_SHAPED_TXQUEUELEN" 2>/dev/null || true
+      tc qdisc replace dev "$ifc" root "${VCAN_SHAPED_QDISC[@]}" 2>/dev/null || true
     fi
     if ! vcan_ready "$ifc"; then
       say "$ifc exists but could not be set up for CAN FD (mtu $VCAN_MTU, up); run as root"
       return 1
     fi
+    if [ "$ifc" = "$VCAN_SHAPED_IFACE" ] && ! vcan_shaped "$ifc"; then
+      say "$ifc could not get txqueuelen $VCAN_SHAPED_TXQUEUELEN and the qdisc '${VCAN_SHAPED_QDISC[*]}' (needs root, tc and sch_netem)"
+      return 1
+    fi
   done
   NATIVE_CREATED=("${created[@]}")
   return 0
+}
+
+# The txqueuelen interface $1 gets.
+vcan_txqueuelen() {
+  if [ "$1" = "$VCAN_SHAPED_IFACE" ]; then echo "$VCAN_SHAPED_TXQUEUELEN"; else echo "$VCAN_TXQUEUELEN"; fi
+}
+
+# Whether interface $1 has the real-sized transmit queue (txqueuelen and qdisc).
+vcan_shaped() {
+  ip link show "$1" 2>/dev/null | grep -q " qlen $VCAN_SHAPED_TXQUEUELEN\($\| \)" &&
+    tc qdisc show dev "$1" 2>/dev/null | grep -q "netem .*limit $VCAN_SHAPED_TXQUEUELEN .*rate"
 }
 
 # Whether interface $1 is up with the CAN FD mtu.
@@ -108,6 +137,8 @@ report_vcan() {
     echo "==> ip -details link show $ifc"
     ip -details link show "$ifc"
   done
+  echo "==> tc qdisc show dev $VCAN_SHAPED_IFACE"
+  tc qdisc show dev "$VCAN_SHAPED_IFACE"
 }
 
 # Runs each test binary given; fails if any fails or none is given.
@@ -228,7 +259,7 @@ guest_setup() {
     modprobe() { command modprobe -d /run/mod-root "$@"; }
   fi
   [ -d "$mods/$kver" ] || { echo "vcan guest: no modules for kernel $kver in $mods" >&2; return 1; }
-  for d in can can-raw can-bcm can-gw vcan vxcan overlay; do
+  for d in can can-raw can-bcm can-gw vcan vxcan sch_netem overlay; do
     modprobe "$d" || { [ "$d" = overlay ] || return 1; }
   done
   # /tmp keeps the host's files (binaries may live there) but takes writes in memory.
@@ -280,6 +311,8 @@ uml_prepare() {
   command -v modprobe >/dev/null || need+=(kmod)
   command -v mountpoint >/dev/null || need+=(util-linux)
   command -v cc >/dev/null || need+=(gcc libc6-dev)
+  # candump/cansend: the vcan suite's candump log test (vcan_real_bus).
+  command -v candump >/dev/null || need+=(can-utils)
   if [ "${#need[@]}" -gt 0 ]; then
     apt_install "${need[@]}" || return 1
   fi
@@ -313,6 +346,7 @@ qemu_prepare() {
   command -v ip >/dev/null || need+=(iproute2)
   command -v depmod >/dev/null || need+=(kmod)
   command -v mountpoint >/dev/null || need+=(util-linux)
+  command -v candump >/dev/null || need+=(can-utils)
   if [ "${#need[@]}" -gt 0 ]; then
     apt_install "${need[@]}" || return 1
   fi

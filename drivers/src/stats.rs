@@ -31,6 +31,9 @@ pub struct LinkStats {
     pub emergencies: u64,
     /// Bus-level errors: error frames, bus-off, interface down, queue overruns.
     pub bus_errors: u64,
+    /// Times a send found the transmit queue full (`ENOBUFS`) and waited
+    /// (back-pressure; a send that stays blocked also counts in `bus_errors`).
+    pub tx_queue_full: u64,
     /// Frames dropped because the host did not read them in time.
     pub rx_dropped: u64,
     /// Requests that got no answer within their deadline.

@@ -276,3 +276,78 @@ async fn disconnect_and_reconnect() {
     assert_eq!((sp.sample_index, sp.tilt_mask), (1, 0));
     assert!(peer.sock.rx_dropped() == 0);
 }
+
+/// The indices of the setpoint frames waiting at `rx`.
+fn setpoint_indices(rx: &mut LoopbackSocket) -> Vec<u64> {
+    let mut got = Vec::new();
+    while let Some(Ok(f)) = bpc_drivers::can::recv_ready(rx) {
+        if let Ok(sp) = Setpoints::decode(&f) {
+            got.push(sp.sample_index);
+        }
+    }
+    got
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_full_transmit_queue_is_back_pressure_not_a_failure() {
+    // The board does not acknowledge for 5 ms (frames cannot leave): the
+    // first ten setpoints wait in the transmit queue, the eleventh finds it
+    // full and waits; once frames leave, every setpoint goes out, in order.
+    let (bus, mut driver, _peer) = setup("dac-txq-clears");
+    let mut rx = bus.open(&OpenOptions::fd());
+    bus.hold_tx();
+    let release = {
+        let bus = bus.clone();
+        tokio::spawn(async move {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+            bus.release_tx();
+        })
+    };
+    let t0 = tokio::time::Instant::now();
+    for i in 1..=30u64 {
+        driver
+            .write_setpoints([0.0; 4], i)
+            .await
+            .unwrap_or_else(|e| panic!("setpoint {i}: {e}"));
+    }
+    release.await.unwrap();
+    let waited = t0.elapsed();
+    assert!(
+        waited >= Duration::from_millis(5) && waited < Duration::from_millis(20),
+        "{waited:?}"
+    );
+    let s = driver.stats();
+    assert!(s.tx_queue_full >= 1, "{s:?}");
+    assert_eq!((s.bus_errors, s.frames_tx), (0, 30), "{s:?}");
+    assert_eq!(setpoint_indices(&mut rx), (1..=30).collect::<Vec<_>>());
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_transmit_queue_that_stays_full_is_a_clear_busy_error() {
+    let (bus, mut driver, _peer) = setup("dac-txq-blocked");
+    let mut rx = bus.open(&OpenOptions::fd());
+    bus.hold_tx();
+    for i in 1..=10u64 {
+        driver.write_setpoints([0.0; 4], i).await.unwrap();
+    }
+    let t0 = tokio::time::Instant::now();
+    let err = driver.write_setpoints([0.0; 4], 11).await.unwrap_err();
+    let waited = t0.elapsed();
+    assert_eq!(err.kind(), ErrorKind::Busy, "{err}");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("stayed full for 20ms") && msg.contains("acknowledges"),
+        "{msg}"
+    );
+    // Bounded: the default back-pressure wait, not a hang.
+    assert_eq!(waited, Duration::from_millis(20));
+    let s = driver.stats();
+    assert_eq!(s.bus_errors, 1, "{s:?}");
+    assert!(s.tx_queue_full >= 5, "{s:?}");
+    assert_eq!(s.frames_tx, 10, "{s:?}");
+    // The refused setpoint was not sent, so its index may be sent again.
+    assert_eq!(driver.last_setpoint_index(), Some(10));
+    bus.release_tx();
+    driver.write_setpoints([0.0; 4], 11).await.unwrap();
+    assert_eq!(setpoint_indices(&mut rx), (1..=11).collect::<Vec<_>>());
+}

@@ -17,7 +17,7 @@ use bpc_drivers::adc::AdcDriver;
 use bpc_drivers::adc::codec::{StreamFrame, cmd, flags, state};
 use bpc_drivers::can::link::LinkConfig;
 use bpc_drivers::can::node::{Heartbeat, NodeId, REQUEST_BASE, Request, Response, SETPOINT_BASE};
-use bpc_drivers::can::{AnyCanBus, CanBus, CanFrame, OpenOptions};
+use bpc_drivers::can::{AnyCanBus, CanBus, CanFrame, OpenOptions, TxBackpressure};
 use bpc_drivers::dac::codec::Setpoints;
 use bpc_drivers::dac::{DacConfig, DacDriver};
 use bpc_drivers::device::{AdcConfig, QuadrantAdc};
@@ -33,6 +33,7 @@ const LINK: LinkConfig = LinkConfig {
     request_timeout: Duration::from_secs(1),
     heartbeat_timeout: Duration::from_secs(5),
     backlog_capacity: 1024,
+    tx_backpressure: TxBackpressure::DEFAULT,
 };
 
 async fn answer(peer: &mut AnyCanBus, node: NodeId, command: u8, payload: [u8; 6]) -> Request {

@@ -20,7 +20,7 @@ use super::node::{
     Command, DecodeError, DeviceErrorCode, Emergency, Function, Heartbeat, IdentifySerial,
     IdentifyVersion, NodeId, Request, Response, STATE_BOOT_UP, bad_payload, cmd, split_id,
 };
-use super::{CanBus, CanError, CanFilter, CanFrame};
+use super::{CanBus, CanError, CanFilter, CanFrame, TxBackpressure, send_with_backpressure};
 use crate::error::{Error, ErrorKind};
 use crate::stats::LinkStats;
 
@@ -33,6 +33,8 @@ pub struct LinkConfig {
     pub heartbeat_timeout: Duration,
     /// Board frames kept while a request waits; older ones are dropped beyond it.
     pub backlog_capacity: usize,
+    /// How long a send waits for room in a full transmit queue.
+    pub tx_backpressure: TxBackpressure,
 }
 
 impl Default for LinkConfig {
@@ -41,6 +43,7 @@ impl Default for LinkConfig {
             request_timeout: Duration::from_millis(50),
             heartbeat_timeout: Duration::from_millis(350),
             backlog_capacity: 4096,
+            tx_backpressure: TxBackpressure::DEFAULT,
         }
     }
 }
@@ -449,9 +452,24 @@ impl<B: CanBus> NodeClient<B> {
         }
     }
 
-    /// Send a frame that is not a request (setpoints, SYNC).
+    /// Send on the bus, waiting out a full transmit queue (back-pressure,
+    /// counted in `tx_queue_full`) within the link's bound.
+    async fn send_frame(&mut self, frame: &CanFrame) -> Result<(), CanError> {
+        let policy = self.link.config.tx_backpressure;
+        send_with_backpressure(
+            &mut self.bus,
+            frame,
+            &policy,
+            &mut self.link.stats.tx_queue_full,
+        )
+        .await
+    }
+
+    /// Send a frame that is not a request (setpoints, SYNC). A full transmit
+    /// queue is waited out within [`LinkConfig::tx_backpressure`]; a queue that
+    /// stays full is [`CanError::TxBlocked`] (kind `Busy`).
     pub async fn send(&mut self, frame: &CanFrame) -> Result<(), NodeError> {
-        match self.bus.send(frame).await {
+        match self.send_frame(frame).await {
             Ok(()) => {
                 self.link.count_tx(frame);
                 Ok(())
@@ -466,7 +484,7 @@ impl<B: CanBus> NodeClient<B> {
     /// arrive meanwhile are kept for [`next_frame`](Self::next_frame).
     pub async fn request(&mut self, command: u8, args: [u8; 6]) -> Result<[u8; 6], NodeError> {
         let frame = self.link.begin(command, args, Instant::now());
-        if let Err(e) = self.bus.send(&frame).await {
+        if let Err(e) = self.send_frame(&frame).await {
             self.link.cancel();
             return Err(self
                 .bus_failure(e)

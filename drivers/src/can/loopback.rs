@@ -15,6 +15,13 @@
 //! Tests drive faults through [`LoopbackBus::set_state`]: `Down` (interface down:
 //! queued frames are discarded, sends fail, each socket's next `recv` reports it
 //! once) and `BusOff`; [`LoopbackBus::inject_bus_error`] reports a transient error.
+//!
+//! The transmit queue of a real interface: [`LoopbackBus::hold_tx`] stops frames
+//! from leaving (as when no node acknowledges them, an unpowered board); they
+//! wait in the bus's transmit queue of [`TX_QUEUE_LEN`] frames (a real `can0`'s
+//! `txqueuelen`), are delivered to no one, and once it is full a send fails at
+//! once with [`CanError::TxQueueFull`], as the kernel answers `ENOBUFS`.
+//! [`LoopbackBus::release_tx`] lets them go, in order.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::{Arc, LazyLock, Mutex, MutexGuard, Weak};
@@ -26,6 +33,10 @@ use super::{CanBus, CanError, CanFrame, OpenOptions};
 
 /// Frames a socket queues before it drops new ones.
 pub const RX_QUEUE_CAPACITY: usize = 4096;
+
+/// Frames the bus's transmit queue holds while frames cannot leave (a real
+/// `can0`'s default `txqueuelen`).
+pub const TX_QUEUE_LEN: usize = 10;
 
 /// The state of an in-process bus.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,6 +67,27 @@ struct Inner {
     state: BusState,
     next_id: u64,
     entries: Vec<Entry>,
+    /// Frames cannot leave (no acknowledgement): sends queue in `tx_queue`.
+    tx_held: bool,
+    /// Frames waiting to leave, with their sender.
+    tx_queue: VecDeque<(u64, CanFrame)>,
+}
+
+impl Inner {
+    /// Deliver `frame` from socket `from` to every socket that takes it.
+    fn deliver(&mut self, from: u64, frame: &CanFrame) {
+        for e in &mut self.entries {
+            if (e.id == from && !e.own) || (frame.is_fd() && !e.fd) || !passes(&e.filters, frame) {
+                continue;
+            }
+            if e.queue.len() >= RX_QUEUE_CAPACITY {
+                e.dropped += 1;
+            } else {
+                e.queue.push_back(*frame);
+                e.notify.notify_one();
+            }
+        }
+    }
 }
 
 #[derive(Debug)]
@@ -96,6 +128,8 @@ impl LoopbackBus {
                 state: BusState::Up,
                 next_id: 0,
                 entries: Vec::new(),
+                tx_held: false,
+                tx_queue: VecDeque::new(),
             }),
         });
         buses.insert(name.to_owned(), Arc::downgrade(&shared));
@@ -164,6 +198,26 @@ impl LoopbackBus {
         }
     }
 
+    /// Stop frames from leaving: sends wait in the transmit queue (up to
+    /// [`TX_QUEUE_LEN`] frames, then [`CanError::TxQueueFull`]) and reach no one.
+    pub fn hold_tx(&self) {
+        self.shared.lock().tx_held = true;
+    }
+
+    /// Let frames leave again: the queued ones are delivered, in order.
+    pub fn release_tx(&self) {
+        let mut inner = self.shared.lock();
+        inner.tx_held = false;
+        while let Some((from, frame)) = inner.tx_queue.pop_front() {
+            inner.deliver(from, &frame);
+        }
+    }
+
+    /// Frames waiting in the transmit queue.
+    pub fn tx_queued(&self) -> usize {
+        self.shared.lock().tx_queue.len()
+    }
+
     /// Number of open sockets.
     pub fn socket_count(&self) -> usize {
         self.shared.lock().entries.len()
@@ -202,7 +256,9 @@ impl LoopbackSocket {
             .map_or(0, |e| e.dropped)
     }
 
-    /// Send a frame now (the in-process bus never blocks).
+    /// Send a frame now. It never waits: while frames cannot leave
+    /// ([`LoopbackBus::hold_tx`]) it is queued, and a full queue is
+    /// [`CanError::TxQueueFull`] at once.
     pub fn send_now(&self, frame: &CanFrame) -> Result<(), CanError> {
         let bus = || self.shared.name.clone();
         if frame.is_fd() && !self.fd {
@@ -214,18 +270,14 @@ impl LoopbackSocket {
             BusState::Down => return Err(CanError::Down { bus: bus() }),
             BusState::BusOff => return Err(CanError::BusOff { bus: bus() }),
         }
-        for e in &mut inner.entries {
-            if (e.id == self.id && !e.own) || (frame.is_fd() && !e.fd) || !passes(&e.filters, frame)
-            {
-                continue;
+        if inner.tx_held {
+            if inner.tx_queue.len() >= TX_QUEUE_LEN {
+                return Err(CanError::TxQueueFull { bus: bus() });
             }
-            if e.queue.len() >= RX_QUEUE_CAPACITY {
-                e.dropped += 1;
-            } else {
-                e.queue.push_back(*frame);
-                e.notify.notify_one();
-            }
+            inner.tx_queue.push_back((self.id, *frame));
+            return Ok(());
         }
+        inner.deliver(self.id, frame);
         Ok(())
     }
 
@@ -394,6 +446,29 @@ mod tests {
         assert_eq!(b.rx_dropped(), 3);
         drop(b);
         assert_eq!(bus.socket_count(), 1);
+    }
+
+    #[tokio::test]
+    async fn held_frames_wait_in_a_queue_of_ten_then_send_fails_at_once() {
+        let bus = LoopbackBus::named("lb-txq");
+        let a = bus.open(&OpenOptions::default());
+        let b = bus.open(&OpenOptions::default());
+        bus.hold_tx();
+        for i in 0..TX_QUEUE_LEN as u16 {
+            a.send_now(&frame(i)).unwrap();
+        }
+        assert!(try_recv(&b).is_none(), "held frames reach no one");
+        let err = a.send_now(&frame(99)).unwrap_err();
+        assert!(matches!(err, CanError::TxQueueFull { .. }), "{err}");
+        assert_eq!(err.kind(), ErrorKind::Busy);
+        assert_eq!(bus.tx_queued(), TX_QUEUE_LEN);
+        bus.release_tx();
+        for i in 0..TX_QUEUE_LEN as u16 {
+            assert_eq!(try_recv(&b).unwrap().unwrap(), frame(i));
+        }
+        assert!(try_recv(&b).is_none());
+        a.send_now(&frame(100)).unwrap();
+        assert_eq!(try_recv(&b).unwrap().unwrap(), frame(100));
     }
 
     #[tokio::test]

@@ -9,8 +9,19 @@
 //! [`node`] holds the CANopen-style framing shared by our two boards (identifiers,
 //! SYNC, heartbeat, emergency, command/response) and [`link`] the request and
 //! heartbeat supervision both board drivers are built on.
+//!
+//! **A full transmit queue is back-pressure, not a bus failure.** A real `can0`
+//! queues 10 frames (`txqueuelen`) in front of the controller; under load (10 kHz
+//! setpoints) or with no node acknowledging (an unpowered board) the kernel
+//! answers a send with `ENOBUFS` at once. Both transports report that as
+//! [`CanError::TxQueueFull`]; [`send_with_backpressure`] waits and retries
+//! within a [`TxBackpressure`] bound and fails with [`CanError::TxBlocked`]
+//! (kind `Busy`) only when the queue stays full. The board drivers send
+//! through it and count the waits in
+//! [`LinkStats::tx_queue_full`](crate::stats::LinkStats::tx_queue_full).
 
 use std::future::Future;
+use std::time::Duration;
 
 use crate::error::{Error, ErrorKind};
 
@@ -105,6 +116,29 @@ pub enum CanError {
         /// The selector given.
         selector: String,
     },
+    /// The interface's transmit queue is full (`ENOBUFS`): frames are not
+    /// leaving as fast as they are sent. Back-pressure: wait and retry
+    /// ([`send_with_backpressure`]).
+    #[error(
+        "the transmit queue of CAN bus `{bus}` is full (ENOBUFS): frames are not leaving as fast as they are sent"
+    )]
+    TxQueueFull {
+        /// Bus or interface name.
+        bus: String,
+    },
+    /// The transmit queue stayed full for the whole back-pressure bound; the
+    /// frame was not sent.
+    #[error(
+        "CAN bus `{bus}`: the transmit queue stayed full for {waited:?} ({attempts} attempts), frame not sent; frames are not leaving the controller: check that a node acknowledges them (board powered, bus terminated, same bit rates), or lower the frame rate / raise `txqueuelen` if the bus is merely overloaded"
+    )]
+    TxBlocked {
+        /// Bus or interface name.
+        bus: String,
+        /// How long the sender waited.
+        waited: Duration,
+        /// Send attempts made.
+        attempts: u32,
+    },
     /// A frame could not be built.
     #[error(transparent)]
     Frame(#[from] FrameError),
@@ -128,7 +162,71 @@ impl Error for CanError {
             CanError::FdNotEnabled { .. } | CanError::NotCan { .. } | CanError::Frame(_) => {
                 ErrorKind::InvalidInput
             }
+            CanError::TxQueueFull { .. } | CanError::TxBlocked { .. } => ErrorKind::Busy,
             CanError::Io { .. } => ErrorKind::Io,
+        }
+    }
+}
+
+/// How long a sender waits for room in a full transmit queue.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TxBackpressure {
+    /// Give up (with [`CanError::TxBlocked`]) once the queue has been full this long.
+    pub max_wait: Duration,
+    /// Pause after the first `ENOBUFS`; it doubles after each further one.
+    pub first_backoff: Duration,
+    /// Longest pause between two attempts.
+    pub max_backoff: Duration,
+}
+
+impl TxBackpressure {
+    /// 20 ms in all, pauses from 100 µs doubling up to 2 ms. A full queue of 10
+    /// frames drains in 1–2 ms at 1 Mbit/s (PROTOCOL.md §6), so 20 ms is ten
+    /// times that: a queue still full then is blocked, not busy.
+    pub const DEFAULT: TxBackpressure = TxBackpressure {
+        max_wait: Duration::from_millis(20),
+        first_backoff: Duration::from_micros(100),
+        max_backoff: Duration::from_millis(2),
+    };
+}
+
+impl Default for TxBackpressure {
+    fn default() -> Self {
+        TxBackpressure::DEFAULT
+    }
+}
+
+/// Send `frame`, treating a full transmit queue ([`CanError::TxQueueFull`]) as
+/// back-pressure: pause (tokio time, so paused-clock tests see the same) and
+/// retry until `policy.max_wait` has passed, then fail with
+/// [`CanError::TxBlocked`]. Every full-queue answer adds one to `waits`. Other
+/// errors are returned at once.
+pub async fn send_with_backpressure<B: CanBus>(
+    bus: &mut B,
+    frame: &CanFrame,
+    policy: &TxBackpressure,
+    waits: &mut u64,
+) -> Result<(), CanError> {
+    let start = tokio::time::Instant::now();
+    let mut backoff = policy.first_backoff;
+    let mut attempts = 1u32;
+    loop {
+        match bus.send(frame).await {
+            Err(CanError::TxQueueFull { bus: name }) => {
+                *waits += 1;
+                let waited = start.elapsed();
+                if waited >= policy.max_wait {
+                    return Err(CanError::TxBlocked {
+                        bus: name,
+                        waited,
+                        attempts,
+                    });
+                }
+                tokio::time::sleep(backoff.min(policy.max_wait - waited)).await;
+                backoff = (backoff * 2).min(policy.max_backoff);
+                attempts += 1;
+            }
+            other => return other,
         }
     }
 }

@@ -23,6 +23,7 @@ mod imp {
     const EPROTONOSUPPORT: i32 = 93;
     const ENODEV: i32 = 19;
     const ENETDOWN: i32 = 100;
+    const ENOBUFS: i32 = 105;
     const CAN_ERR_BUSOFF: u32 = 0x0000_0040;
 
     #[derive(Debug)]
@@ -65,6 +66,12 @@ mod imp {
     fn io_error(interface: &str, e: std::io::Error) -> CanError {
         if e.raw_os_error() == Some(ENETDOWN) {
             CanError::Down {
+                bus: interface.to_owned(),
+            }
+        } else if e.raw_os_error() == Some(ENOBUFS) {
+            // The interface's queue (txqueuelen, or the controller's) is full:
+            // back-pressure, see `send_with_backpressure`.
+            CanError::TxQueueFull {
                 bus: interface.to_owned(),
             }
         } else {
@@ -140,7 +147,8 @@ mod imp {
             Ok(bus)
         }
 
-        /// Send one frame.
+        /// Send one frame. A full transmit queue (`ENOBUFS`) is
+        /// [`CanError::TxQueueFull`], returned at once as the kernel does.
         pub async fn send(&mut self, frame: &CanFrame) -> Result<(), CanError> {
             let id = sc_id(frame.id());
             let bus = || self.interface.clone();
