@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use bpc_drivers::device::TranslationStage;
 use bpc_drivers::error::{Error, ErrorKind};
-use bpc_drivers::shot::{ShotConfig, ShotDriver, ShotError};
+use bpc_drivers::shot::{AxisScale, ShotConfig, ShotDriver, ShotError, ShotModel};
 use serial_peer::{Step, duplex, queue_connector, spawn_peer};
 use tokio::time::Instant;
 
@@ -335,6 +335,137 @@ fn invalid_config_is_rejected_up_front() {
     }
 }
 
+/// A SHOT-702 driving its stage on axis 1 and a second stage on axis 2.
+fn shot702_both_axes() -> ShotConfig {
+    ShotConfig {
+        other_axes: vec![AxisScale {
+            axis: 2,
+            pulses_per_m: 500_000.0,
+            travel_m: (-0.01, 0.01),
+        }],
+        ..ShotConfig::shot702_axis1()
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn both_axis_moves_use_the_w_form() {
+    let (host, device) = duplex();
+    let peer = spawn_peer(
+        device,
+        vec![
+            // To 10 mm on axis 1 and -2 mm on axis 2 in one command.
+            Expect(b"A:W+P5000-P1000\r\n"),
+            Send(b"OK\r\n"),
+            Expect(b"G:\r\n"),
+            Send(b"OK\r\n"),
+            Expect(b"!:\r\n"),
+            Send(b"R\r\n"),
+            Expect(b"Q:\r\n"),
+            Send(b"      5000,-     1000,K,K,R\r\n"),
+            // By +2 mm on axis 1 only: the present positions, then M:W.
+            Expect(b"Q:\r\n"),
+            Send(b"      5000,-     1000,K,K,R\r\n"),
+            Expect(b"M:W+P1000+P0\r\n"),
+            Send(b"OK\r\n"),
+            Expect(b"G:\r\n"),
+            Send(b"OK\r\n"),
+            Expect(b"!:\r\n"),
+            Send(b"R\r\n"),
+            Expect(b"Q:\r\n"),
+            Send(b"      6000,-     1000,K,M,R\r\n"),
+        ],
+    );
+    let mut d = ShotDriver::new(queue_connector(vec![host]), shot702_both_axes()).unwrap();
+    d.move_all_absolute(&[0.01, -0.002]).await.unwrap();
+    // Axis 2 ended on a limit sensor (ACK2 `M`).
+    let e = d.move_all_relative(&[0.002, 0.0]).await.unwrap_err();
+    assert!(matches!(e, ShotError::LimitSensor { axis: 2, .. }), "{e:?}");
+    peer.await.unwrap().unwrap();
+    assert_eq!(d.stats().frames_tx, 9);
+}
+
+#[tokio::test(start_paused = true)]
+async fn both_axis_moves_are_checked_before_anything_is_sent() {
+    let (host, device) = duplex();
+    let peer = spawn_peer(device, vec![]);
+    let mut d = ShotDriver::new(queue_connector(vec![host]), shot702_both_axes()).unwrap();
+    // Axis 2's travel is ±10 mm.
+    let e = d.move_all_absolute(&[0.01, 0.02]).await.unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::OutOfRange, "{e}");
+    // A SHOT-702 has two axes: two positions.
+    let e = d.move_all_absolute(&[0.01]).await.unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::InvalidInput, "{e}");
+    // Axis 2 unconfigured.
+    let mut alone = ShotDriver::new(queue_connector(vec![]), ShotConfig::shot702_axis1()).unwrap();
+    let e = alone.move_all_absolute(&[0.01, 0.0]).await.unwrap_err();
+    assert!(e.to_string().contains("other_axes"), "{e}");
+    peer.await.unwrap().unwrap();
+    assert_eq!(d.stats().frames_tx, 0);
+}
+
+#[tokio::test(start_paused = true)]
+async fn targets_beyond_the_models_pulse_range_are_refused_before_sending() {
+    // A SHOT-702 takes ±268 435 455 pulses. With 1 pulse per µm and ±200 m of
+    // travel every position is in range, but a move across the travel is
+    // 400 000 000 pulses: refused, only the Q: that reads the position is sent.
+    let (host, device) = duplex();
+    let peer = spawn_peer(
+        device,
+        vec![Expect(b"Q:\r\n"), Send(b"-200000000,         0,K,K,R\r\n")],
+    );
+    let cfg = ShotConfig {
+        pulses_per_m: 1e6,
+        travel_m: (-200.0, 200.0),
+        ..ShotConfig::shot702_axis1()
+    };
+    let mut d = ShotDriver::new(queue_connector(vec![host]), cfg.clone()).unwrap();
+    let e = d.move_relative(400.0).await.unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::OutOfRange);
+    assert_eq!(
+        e.to_string(),
+        "axis 1: 400000000 pulses is beyond the SHOT-702's ±268435455; nothing was sent"
+    );
+    peer.await.unwrap().unwrap();
+    assert_eq!(d.stats().frames_tx, 1);
+    // A travel the model cannot reach is a configuration error.
+    let e = ShotDriver::new(
+        queue_connector(vec![]),
+        ShotConfig {
+            travel_m: (0.0, 300.0),
+            ..cfg.clone()
+        },
+    )
+    .err()
+    .unwrap();
+    assert_eq!(e.kind(), ErrorKind::InvalidInput);
+    assert!(
+        e.to_string().contains("beyond the SHOT-702's ±268435455"),
+        "{e}"
+    );
+    // The same travel is fine on a SHOT-302GS (9-digit field).
+    assert!(
+        ShotDriver::new(
+            queue_connector(vec![]),
+            ShotConfig {
+                model: ShotModel::Shot302Gs,
+                travel_m: (0.0, 300.0),
+                ..cfg
+            }
+        )
+        .is_ok()
+    );
+}
+
+#[test]
+fn each_model_names_its_line_settings() {
+    use bpc_drivers::serial::LineSettings;
+    let c = ShotConfig::shot702_axis1().serial_connector("/dev/ttyUSB1");
+    assert_eq!(c.path, "/dev/ttyUSB1");
+    assert_eq!(c.settings, LineSettings::rts_cts(38_400));
+    let c = ShotConfig::shot302_axis1().serial_connector("/dev/ttyUSB1");
+    assert_eq!(c.settings, LineSettings::rts_cts(9_600));
+}
+
 #[cfg(unix)]
 mod pty {
     use super::*;
@@ -374,5 +505,46 @@ mod pty {
         // The device end is gone: the next request fails as a disconnect.
         let e = d.is_busy().await.unwrap_err();
         assert_eq!(e.kind(), ErrorKind::Disconnected, "{e:?}");
+    }
+
+    /// The driver opens a SHOT-702's port at 38400 Bd with RTS/CTS: the
+    /// kernel's settings for the line, read through the pseudo-terminal's
+    /// master end while the request is on it, are the model's.
+    #[cfg(target_os = "linux")]
+    #[tokio::test]
+    async fn a_shot702_port_is_opened_at_38400_with_rts_cts() {
+        use bpc_drivers::serial::LineSettings;
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        use tokio_serial::SerialPort;
+        for (cfg, want) in [
+            (ShotConfig::shot702_axis1(), LineSettings::rts_cts(38_400)),
+            (ShotConfig::shot302_axis1(), LineSettings::rts_cts(9_600)),
+        ] {
+            let (mut master, slave) = SerialStream::pair().unwrap();
+            let path = slave.name().unwrap();
+            let cfg = ShotConfig {
+                request_timeout: Duration::from_secs(10),
+                ..cfg
+            };
+            let mut d = ShotDriver::open_serial(path, cfg).unwrap();
+            let device = async {
+                let mut got = Vec::new();
+                while !got.ends_with(b"\r\n") {
+                    let mut b = [0u8; 16];
+                    let n = tokio::time::timeout(Duration::from_secs(10), master.read(&mut b))
+                        .await
+                        .expect("the driver's ?:V within 10 s")
+                        .unwrap();
+                    got.extend_from_slice(&b[..n]);
+                }
+                assert_eq!(got, b"?:V\r\n");
+                let line = LineSettings::of_port(&master).unwrap();
+                master.write_all(b"V1.00\r\n").await.unwrap();
+                line
+            };
+            let (version, line) = tokio::join!(d.version(), device);
+            assert_eq!(version.unwrap(), "V1.00");
+            assert_eq!(line, want);
+        }
     }
 }

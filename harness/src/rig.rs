@@ -36,7 +36,7 @@ use bpc_drivers::dac::codec::DacAxis;
 use bpc_drivers::dac::driver::{DacConfig, DacDriver};
 use bpc_drivers::device::{AdcConfig, Identity, QuadrantAdc};
 use bpc_drivers::selector::Selector;
-use bpc_drivers::serial::{BoxedStream, OnceConnector, open_serial};
+use bpc_drivers::serial::{BoxedStream, OnceConnector, open_serial_with};
 use bpc_drivers::shot::{ShotConfig, ShotDriver};
 use bpc_sim::bench::Bench;
 use bpc_sim::plant::PlantConfig;
@@ -52,9 +52,6 @@ use crate::calibration::{CalibrationError, CalibrationGeometry};
 pub use pacer::{PacedStage, Pacer, PacerConfig, PacerStats};
 
 const STEP: &str = "set-up";
-
-/// Baud rate of the stage's serial line (a pseudo-terminal ignores it).
-const SHOT_BAUD: u32 = 38_400;
 
 /// Request deadline on a served bench: real sockets, and a bench process that
 /// may share one CPU with the host.
@@ -247,13 +244,14 @@ impl Rig {
             })
         };
         let path = stage_device.display().to_string();
-        let stage = open_serial(&path, SHOT_BAUD).map_err(|e| {
-            CalibrationError::measurement(STEP, format!("opening the stage's serial device: {e}"))
-        })?;
         let stage_config = ShotConfig {
             request_timeout: SERVED_REQUEST_TIMEOUT,
             ..stage_driver_config(&plant.stage)
         };
+        // The controller model's line (a SHOT-702: 38400 Bd, RTS/CTS).
+        let stage = open_serial_with(&path, &stage_config.model.line_settings()).map_err(|e| {
+            CalibrationError::measurement(STEP, format!("opening the stage's serial device: {e}"))
+        })?;
         let link = LinkConfig {
             request_timeout: SERVED_REQUEST_TIMEOUT,
             ..link_config()

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use bpc_drivers::device::{Axis, TipTilt, TranslationStage};
 use bpc_drivers::gcs::{GcsConfig, GcsDriver};
-use bpc_drivers::serial::SerialConnector;
+use bpc_drivers::serial::{LineSettings, SerialConnector};
 use bpc_drivers::shot::{ShotConfig, ShotDriver};
 use bpc_sim::bench::Bench;
 use bpc_sim::virtual_bench::stage_driver_config;
@@ -58,12 +58,10 @@ async fn a_driver_process_talks_to_the_served_bench() {
     assert!(announced[0].contains("NF ADC 0x10"), "{announced:?}");
 
     let path = |name: &str| dir.join(name).display().to_string();
-    let mut stage = ShotDriver::new(
-        SerialConnector {
-            path: path("stage-shot"),
-            baud: 38400,
-        },
-        // The served bench's stage, with real-time request deadlines.
+    // The served bench's stage (a SHOT-702: the driver opens it at 38400 Bd
+    // with RTS/CTS), with real-time request deadlines.
+    let mut stage = ShotDriver::open_serial(
+        path("stage-shot"),
         ShotConfig {
             request_timeout: Duration::from_secs(5),
             ..stage_driver_config(&Bench::virgo_lab().plant.unwrap().stage)
@@ -74,10 +72,7 @@ async fn a_driver_process_talks_to_the_served_bench() {
     assert!((stage.position().await.unwrap() - 0.2e-3).abs() < 1e-9);
 
     let mut gcs = GcsDriver::new(
-        SerialConnector {
-            path: path("pzt1-gcs"),
-            baud: 115200,
-        },
+        SerialConnector::new(path("pzt1-gcs"), LineSettings::plain(115_200)),
         GcsConfig {
             request_timeout: Duration::from_secs(5),
             ..GcsConfig::e727_tip_tilt()

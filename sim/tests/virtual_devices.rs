@@ -16,8 +16,8 @@ use bpc_drivers::error::{Error, ErrorKind};
 use bpc_drivers::gcs::command::{Command, PosQuery, Svo};
 use bpc_drivers::gcs::{AxisId, GcsConfig, GcsDriver, GcsError, GcsErrorCode};
 use bpc_drivers::serial::{BoxedStream, Connector, OnceConnector};
-use bpc_drivers::shot::codec::{Go, MoveAbsolute};
-use bpc_drivers::shot::{ShotConfig, ShotDriver, ShotError};
+use bpc_drivers::shot::codec::{Ack, Go, MoveAbsolute};
+use bpc_drivers::shot::{AxisScale, ShotConfig, ShotDriver, ShotError, ShotModel};
 use bpc_sim::bench::Bench;
 use bpc_sim::devices::DEFAULT_GARBAGE;
 use bpc_sim::devices::gcs::{GcsController, GcsControllerConfig, GcsFaults};
@@ -140,6 +140,7 @@ fn gcs_driver(host: BoxedStream) -> GcsDriver<impl Connector> {
 
 fn shot_config() -> ShotConfig {
     ShotConfig {
+        model: ShotModel::Shot702,
         axis: 1,
         // The virgo-lab stage: 1 µm per pulse, ±10 mm. The driver's own travel is
         // set wider so that the controller's NG can be seen.
@@ -148,6 +149,20 @@ fn shot_config() -> ShotConfig {
         request_timeout: Duration::from_secs(1),
         move_timeout: Duration::from_secs(30),
         poll_interval: Duration::from_millis(10),
+        other_axes: Vec::new(),
+    }
+}
+
+/// [`shot_config`] with the controller's axis 2 (a motor with nothing on it
+/// in the virtual bench) scaled like axis 1.
+fn shot_config_both_axes() -> ShotConfig {
+    ShotConfig {
+        other_axes: vec![AxisScale {
+            axis: 2,
+            pulses_per_m: 1e6,
+            travel_m: (-0.02, 0.02),
+        }],
+        ..shot_config()
     }
 }
 
@@ -414,12 +429,7 @@ async fn shot_busy_then_ready_and_stop() {
     let (rig, _, host) = duplex_rig(11, 0.0);
     let mut d = shot_driver(host);
     // Start a 4 mm move by hand, without waiting for it.
-    d.request(&MoveAbsolute {
-        axis: 1,
-        pulses: 4000,
-    })
-    .await
-    .unwrap();
+    d.request(&MoveAbsolute::one(1, 4000)).await.unwrap();
     d.request(&Go).await.unwrap();
     assert!(d.is_busy().await.unwrap());
     let_pass(Duration::from_millis(500)).await;
@@ -474,6 +484,47 @@ async fn shot_silent_controller_times_out_and_garbage_loses_no_reply() {
     assert!(!d.is_busy().await.unwrap());
 }
 
+/// The virtual SHOT-702 obeys the both-axis `W` moves a real one obeys
+/// (`A:W+P2000-P1000`, `M:W-P1000+P1000`), as Sigma Koki's own software sends
+/// them. (It answered NG before.)
+#[tokio::test(start_paused = true)]
+async fn shot702_both_axis_moves_as_sigma_kokis_software_sends_them() {
+    let (rig, _, host) = duplex_rig(14, 0.0);
+    let mut d = ShotDriver::new(once(host), shot_config_both_axes()).unwrap();
+    d.move_all_absolute(&[0.002, -0.001]).await.unwrap();
+    let axis2 = |rig: &Shared| {
+        let r = rig.lock().unwrap();
+        r.shot.axis_position_pulses(2, r.plant.stage()).unwrap()
+    };
+    assert_eq!(rig.lock().unwrap().plant.stage().position_pulses(), 2000);
+    assert_eq!(axis2(&rig), -1000);
+    let s = d.status().await.unwrap();
+    assert_eq!(s.positions_pulses, vec![2000, -1000]);
+    d.move_all_relative(&[-0.001, 0.001]).await.unwrap();
+    assert_eq!(rig.lock().unwrap().plant.stage().position_pulses(), 1000);
+    assert_eq!(axis2(&rig), 0);
+    assert_eq!(d.stats().device_errors, 0);
+}
+
+/// The virtual SHOT-702 refuses a target beyond its ±268 435 455 pulses
+/// (encodable in the 9-digit field, so only the controller can say no); the
+/// driver configured for a SHOT-702 never sends one.
+#[tokio::test(start_paused = true)]
+async fn shot702_refuses_targets_beyond_its_pulse_range() {
+    let (_rig, _, host) = duplex_rig(15, 0.0);
+    let mut d = ShotDriver::new(once(host), shot_config_both_axes()).unwrap();
+    assert_eq!(
+        d.request(&MoveAbsolute::one(2, 268_435_456)).await.unwrap(),
+        Ack::Ng
+    );
+    assert_eq!(
+        d.request(&MoveAbsolute::one(2, -268_435_455))
+            .await
+            .unwrap(),
+        Ack::Ok
+    );
+}
+
 // ---------------------------------------------------------------- pseudo-terminals
 
 /// Real time: the tty layer delivers bytes asynchronously, so the clock runs
@@ -526,5 +577,55 @@ mod pty {
         d.move_absolute(0.0002).await.unwrap();
         assert_eq!(d.position().await.unwrap(), 0.0002);
         assert_eq!(rig.lock().unwrap().plant.stage().position_pulses(), 200);
+    }
+
+    /// The virtual SHOT-702 on a pseudo-terminal at its real line settings
+    /// (38400 Bd, RTS/CTS): the driver configured for a SHOT-702 opens the
+    /// port with exactly those; a host at another baud rate gets what a real
+    /// UART gives it (framing errors both ways: no command understood, no
+    /// reply, nothing moves); a host without flow control still works.
+    #[tokio::test]
+    async fn shot702_line_settings_and_a_host_at_the_wrong_baud_rate() {
+        use bpc_drivers::serial::{LineSettings, SerialConnector};
+        use bpc_sim::virtual_bench::uart::DeviceUart;
+        let rig = Arc::new(Mutex::new(Rig::new(21, 0.0)));
+        let (master, slave) = SerialStream::pair().unwrap();
+        let path = tokio_serial::SerialPort::name(&slave).unwrap();
+        let (uart, line) = DeviceUart::new(master, ShotModel::Shot702.line_settings());
+        serve(uart, rig.clone(), Port::Shot);
+        run_clock(rig.clone());
+        let stage = |rig: &Shared| rig.lock().unwrap().plant.stage().position_pulses();
+
+        let cfg = ShotConfig {
+            request_timeout: Duration::from_secs(10),
+            ..shot_config()
+        };
+        let mut d = ShotDriver::open_serial(path.clone(), cfg.clone()).unwrap();
+        d.move_absolute(0.0002).await.unwrap();
+        assert_eq!(line.last_seen(), Some(LineSettings::rts_cts(38_400)));
+        assert_eq!((line.garbled_bytes(), line.flow_mismatches()), (0, 0));
+        assert_eq!(stage(&rig), 200);
+        drop(d);
+
+        // A configuration naming the wrong model: 9600 Bd.
+        let wrong = ShotConfig {
+            model: ShotModel::Shot302Gs,
+            request_timeout: Duration::from_millis(300),
+            ..cfg.clone()
+        };
+        let mut d = ShotDriver::open_serial(path.clone(), wrong).unwrap();
+        let e = d.move_absolute(0.0005).await.unwrap_err();
+        assert_eq!(e.kind(), ErrorKind::Timeout, "{e}");
+        assert_eq!(line.last_seen(), Some(LineSettings::rts_cts(9_600)));
+        assert!(line.garbled_bytes() > 0);
+        assert_eq!(stage(&rig), 200, "a garbled command moves nothing");
+        drop(d);
+
+        // 38400 Bd without RTS/CTS: understood (see DeviceUart), and noted.
+        let mut d =
+            ShotDriver::new(SerialConnector::new(path, LineSettings::plain(38_400)), cfg).unwrap();
+        assert_eq!(d.position().await.unwrap(), 0.0002);
+        assert!(line.flow_mismatches() > 0);
+        drop(slave);
     }
 }

@@ -5,9 +5,12 @@
 //! drivers only need "a byte stream I can read and write" plus "a way to open a
 //! new one after the old one died", so this module offers exactly that:
 //!
-//! - [`open_serial`] and [`open_tcp`] open a [`BoxedStream`] from parsed
-//!   parameters (the selector module parses `serial:/dev/ttyUSB0@115200` and
-//!   `tcp:127.0.0.1:50000` into them);
+//! - [`open_serial_with`] (line settings: baud rate and flow control, 8N1),
+//!   [`open_serial`] (a baud rate, no flow control) and [`open_tcp`] open a
+//!   [`BoxedStream`] from parsed parameters (the selector module parses
+//!   `serial:/dev/ttyUSB0@115200` and `tcp:127.0.0.1:50000` into them); a
+//!   device driver that knows its device's line settings picks them (the SHOT
+//!   driver per controller model, [`crate::shot::ShotModel`]);
 //! - the [`Connector`] trait is "something that can (re)open a stream";
 //!   [`SerialConnector`] and [`TcpConnector`] implement it, and so does any
 //!   `FnMut() -> impl Future<Output = Result<BoxedStream, TransportError>>`
@@ -117,9 +120,83 @@ impl Error for TransportError {
     }
 }
 
+/// Flow control of a serial line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum FlowControl {
+    /// None.
+    None,
+    /// Hardware handshake on the RTS and CTS lines (`CRTSCTS`).
+    RtsCts,
+    /// Software handshake (XON/XOFF).
+    XonXoff,
+}
+
+/// The settings a serial line is opened with: a baud rate and a flow control,
+/// always 8 data bits, no parity, 1 stop bit (8N1, what every device here uses).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct LineSettings {
+    /// Bits per second.
+    pub baud: u32,
+    /// Flow control.
+    pub flow_control: FlowControl,
+}
+
+impl LineSettings {
+    /// `baud`, 8N1, no flow control.
+    pub const fn plain(baud: u32) -> LineSettings {
+        LineSettings {
+            baud,
+            flow_control: FlowControl::None,
+        }
+    }
+
+    /// `baud`, 8N1, RTS/CTS hardware flow control.
+    pub const fn rts_cts(baud: u32) -> LineSettings {
+        LineSettings {
+            baud,
+            flow_control: FlowControl::RtsCts,
+        }
+    }
+
+    /// What an open port (or, through a pseudo-terminal's master, its slave
+    /// end) is set to now, as the kernel holds it (`TCGETS2`).
+    pub fn of_port(
+        port: &dyn tokio_serial::SerialPort,
+    ) -> Result<LineSettings, tokio_serial::Error> {
+        Ok(LineSettings {
+            baud: port.baud_rate()?,
+            flow_control: match port.flow_control()? {
+                tokio_serial::FlowControl::None => FlowControl::None,
+                tokio_serial::FlowControl::Hardware => FlowControl::RtsCts,
+                tokio_serial::FlowControl::Software => FlowControl::XonXoff,
+            },
+        })
+    }
+}
+
+impl std::fmt::Display for LineSettings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let flow = match self.flow_control {
+            FlowControl::None => "no flow control",
+            FlowControl::RtsCts => "RTS/CTS",
+            FlowControl::XonXoff => "XON/XOFF",
+        };
+        write!(f, "{} Bd 8N1 {flow}", self.baud)
+    }
+}
+
 /// Open a serial port at `baud`, 8 data bits, no parity, 1 stop bit, no flow
-/// control (the settings of both the E-727 and the SHOT controllers).
+/// control ([`open_serial_with`] with [`LineSettings::plain`]).
 pub fn open_serial(path: &str, baud: u32) -> Result<BoxedStream, TransportError> {
+    open_serial_with(path, &LineSettings::plain(baud))
+}
+
+/// Open a serial port with `settings` (8N1, the given baud rate and flow control).
+pub fn open_serial_with(
+    path: &str,
+    settings: &LineSettings,
+) -> Result<BoxedStream, TransportError> {
+    let baud = settings.baud;
     if path.is_empty() || baud == 0 {
         return Err(TransportError::InvalidInput(format!(
             "serial port needs a path and a non-zero baud rate, got {path:?} at {baud}"
@@ -129,7 +206,11 @@ pub fn open_serial(path: &str, baud: u32) -> Result<BoxedStream, TransportError>
         .data_bits(tokio_serial::DataBits::Eight)
         .parity(tokio_serial::Parity::None)
         .stop_bits(tokio_serial::StopBits::One)
-        .flow_control(tokio_serial::FlowControl::None);
+        .flow_control(match settings.flow_control {
+            FlowControl::None => tokio_serial::FlowControl::None,
+            FlowControl::RtsCts => tokio_serial::FlowControl::Hardware,
+            FlowControl::XonXoff => tokio_serial::FlowControl::Software,
+        });
     let port =
         tokio_serial::SerialStream::open(&builder).map_err(|source| TransportError::Serial {
             path: path.to_owned(),
@@ -170,18 +251,28 @@ where
     }
 }
 
-/// Opens a serial port by path and baud rate.
+/// Opens a serial port by path, with its line settings.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SerialConnector {
     /// Device path, e.g. `/dev/ttyUSB0`.
     pub path: String,
-    /// Baud rate, e.g. 115200.
-    pub baud: u32,
+    /// What the port is opened with (baud rate, flow control; 8N1).
+    pub settings: LineSettings,
+}
+
+impl SerialConnector {
+    /// A connector for `path` with `settings`.
+    pub fn new(path: impl Into<String>, settings: LineSettings) -> SerialConnector {
+        SerialConnector {
+            path: path.into(),
+            settings,
+        }
+    }
 }
 
 impl Connector for SerialConnector {
     fn connect(&mut self) -> impl Future<Output = Result<BoxedStream, TransportError>> + Send {
-        let result = open_serial(&self.path, self.baud);
+        let result = open_serial_with(&self.path, &self.settings);
         async move { result }
     }
 }
@@ -285,6 +376,29 @@ mod tests {
         let err = connector.connect().await.err().unwrap();
         assert!(err.to_string().contains(&format!("127.0.0.1:{port}")));
         assert_eq!(err.kind(), ErrorKind::Disconnected);
+    }
+
+    /// The settings a port is opened with are the kernel's for that line:
+    /// read back through the pseudo-terminal's master end, as a device
+    /// emulator on the master sees the host's settings.
+    #[cfg(target_os = "linux")]
+    #[tokio::test]
+    async fn line_settings_reach_the_kernel_and_read_back_from_the_master() {
+        use tokio_serial::SerialPort;
+        let (master, slave) = tokio_serial::SerialStream::pair().unwrap();
+        let path = slave.name().unwrap();
+        for want in [
+            LineSettings::rts_cts(38_400),
+            LineSettings::plain(9_600),
+            LineSettings::rts_cts(115_200),
+        ] {
+            let _port = open_serial_with(&path, &want).unwrap();
+            assert_eq!(LineSettings::of_port(&master).unwrap(), want);
+        }
+        assert_eq!(
+            LineSettings::rts_cts(38_400).to_string(),
+            "38400 Bd 8N1 RTS/CTS"
+        );
     }
 
     #[cfg(unix)]

@@ -1,4 +1,4 @@
-//! SHOT command set (SHOT-302GS/304GS family), sans-IO, one struct per command.
+//! SHOT command set (SHOT-702, SHOT-302GS/304GS), sans-IO, one struct per command.
 //!
 //! Wire facts:
 //! - the host sends one command per line, terminated by CR LF; the controller
@@ -6,7 +6,9 @@
 //! - action commands (`H:`, `R:`, `M:`, `A:`, `G:`, `L:`, `D:`) answer `OK`, or
 //!   `NG` when the command or a parameter is wrong or the stage is busy;
 //! - moves are two steps: `M:` (relative) or `A:` (absolute) sets a pulse
-//!   target, `G:` starts the motion: `A:1+P1000`, then `G:`;
+//!   target, `G:` starts the motion: `A:1+P1000`, then `G:`; `W` moves every
+//!   axis in one command with one signed pulse field per axis:
+//!   `M:W+P1000+P0`, `A:W-P20+P0` ([`Pulses::All`]);
 //! - `H:1` drives axis 1 to its mechanical origin, `H:W` all axes; `R:1` makes
 //!   the present position the logical origin; `L:1` decelerates axis 1 to a
 //!   stop, `L:W` all axes, `L:E` stops everything at once (emergency);
@@ -240,22 +242,93 @@ fn pulses_from_wire(text: &str) -> Option<i64> {
     digits.parse::<i64>().ok().map(|v| sign * v)
 }
 
+/// The axes and pulse counts of a move target.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Pulses {
+    /// One axis: `A:1+P1000`.
+    One {
+        /// Axis number, from 1.
+        axis: u8,
+        /// Pulse count, signed.
+        pulses: i64,
+    },
+    /// Every axis at once, one signed field per axis in axis order:
+    /// `A:W+P1000-P20` (two axes), as Sigma Koki's own software and common
+    /// open drivers send it.
+    All(Vec<i64>),
+}
+
+impl Pulses {
+    fn to_wire(&self) -> Result<String, ShotError> {
+        match self {
+            Pulses::One { axis, pulses } => Ok(format!(
+                "{}{}",
+                axis_digit(*axis)?,
+                pulses_to_wire(*pulses)?
+            )),
+            Pulses::All(values) => {
+                if values.is_empty() || values.len() > usize::from(MAX_AXIS) {
+                    return Err(ShotError::InvalidInput(format!(
+                        "a W move needs 1 to {MAX_AXIS} pulse fields, got {}",
+                        values.len()
+                    )));
+                }
+                let mut s = String::from("W");
+                for &p in values {
+                    s.push_str(&pulses_to_wire(p)?);
+                }
+                Ok(s)
+            }
+        }
+    }
+
+    fn from_wire(body: &str) -> Option<Pulses> {
+        if let Some(mut rest) = body.strip_prefix('W') {
+            let mut values = Vec::new();
+            while !rest.is_empty() {
+                // A field is a sign, `P`, digits; the next field starts at the next sign.
+                if !rest.starts_with(['+', '-']) {
+                    return None;
+                }
+                let next = rest[1..].find(['+', '-']).map_or(rest.len(), |i| i + 1);
+                values.push(pulses_from_wire(&rest[..next])?);
+                rest = &rest[next..];
+            }
+            (!values.is_empty() && values.len() <= usize::from(MAX_AXIS))
+                .then_some(Pulses::All(values))
+        } else {
+            let axis = body.get(..1).and_then(parse_axis)?;
+            let pulses = body.get(1..).and_then(pulses_from_wire)?;
+            Some(Pulses::One { axis, pulses })
+        }
+    }
+}
+
 macro_rules! target_command {
     ($(#[$doc:meta])* $name:ident, $prefix:literal) => {
         $(#[$doc])*
-        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        #[derive(Debug, Clone, PartialEq, Eq)]
         pub struct $name {
-            /// Axis number, from 1.
-            pub axis: u8,
-            /// Pulse count, signed.
-            pub pulses: i64,
+            /// Which axes, and their pulse counts.
+            pub target: Pulses,
+        }
+
+        impl $name {
+            /// One axis.
+            pub fn one(axis: u8, pulses: i64) -> Self {
+                Self { target: Pulses::One { axis, pulses } }
+            }
+
+            /// Every axis, one pulse count each in axis order (`W`).
+            pub fn all(pulses: Vec<i64>) -> Self {
+                Self { target: Pulses::All(pulses) }
+            }
         }
 
         impl ShotCommand for $name {
             type Reply = Ack;
             fn encode(&self, out: &mut Vec<u8>) -> Result<(), ShotError> {
-                let axis = axis_digit(self.axis)?;
-                put(out, &format!(concat!($prefix, "{}{}"), axis, pulses_to_wire(self.pulses)?));
+                put(out, &format!(concat!($prefix, "{}"), self.target.to_wire()?));
                 Ok(())
             }
             fn parse_reply(&self, line: &str) -> Result<Ack, ShotError> {
@@ -263,23 +336,24 @@ macro_rules! target_command {
             }
             fn decode(line: &str) -> Result<Self, ShotError> {
                 let body = request_body($prefix, line)?;
-                let axis = body.get(..1).and_then(parse_axis);
-                let pulses = body.get(1..).and_then(pulses_from_wire);
-                match (axis, pulses) {
-                    (Some(axis), Some(pulses)) => Ok(Self { axis, pulses }),
-                    _ => Err(bad_request(line, "expected <axis><+|->P<pulses>")),
-                }
+                Pulses::from_wire(body)
+                    .map(|target| Self { target })
+                    .ok_or_else(|| {
+                        bad_request(line, "expected <axis><+|->P<pulses> or W and one <+|->P<pulses> per axis")
+                    })
             }
         }
     };
 }
 
 target_command!(
-    /// `M:<axis><±>P<pulses>`: set a relative move target (start it with `G:`).
+    /// `M:<axis><±>P<pulses>` or `M:W<±>P<n1><±>P<n2>...`: set a relative move
+    /// target (start it with `G:`).
     MoveRelative, "M:"
 );
 target_command!(
-    /// `A:<axis><±>P<pulses>`: set an absolute move target (start it with `G:`).
+    /// `A:<axis><±>P<pulses>` or `A:W<±>P<n1><±>P<n2>...`: set an absolute move
+    /// target (start it with `G:`).
     MoveAbsolute, "A:"
 );
 
@@ -636,28 +710,13 @@ mod tests {
             }),
             b"R:2\r\n"
         );
-        assert_eq!(
-            enc(&MoveRelative {
-                axis: 1,
-                pulses: 1000
-            }),
-            b"M:1+P1000\r\n"
-        );
-        assert_eq!(
-            enc(&MoveRelative {
-                axis: 2,
-                pulses: -250
-            }),
-            b"M:2-P250\r\n"
-        );
-        assert_eq!(enc(&MoveAbsolute { axis: 1, pulses: 0 }), b"A:1+P0\r\n");
-        assert_eq!(
-            enc(&MoveAbsolute {
-                axis: 1,
-                pulses: -20000
-            }),
-            b"A:1-P20000\r\n"
-        );
+        assert_eq!(enc(&MoveRelative::one(1, 1000)), b"M:1+P1000\r\n");
+        assert_eq!(enc(&MoveRelative::one(2, -250)), b"M:2-P250\r\n");
+        assert_eq!(enc(&MoveAbsolute::one(1, 0)), b"A:1+P0\r\n");
+        assert_eq!(enc(&MoveAbsolute::one(1, -20000)), b"A:1-P20000\r\n");
+        // Both axes in one command, as Sigma Koki's software sends it.
+        assert_eq!(enc(&MoveRelative::all(vec![1000, 0])), b"M:W+P1000+P0\r\n");
+        assert_eq!(enc(&MoveAbsolute::all(vec![-20, 0])), b"A:W-P20+P0\r\n");
         assert_eq!(enc(&Go), b"G:\r\n");
         assert_eq!(enc(&Stop::Axis(AxisSel::One(1))), b"L:1\r\n");
         assert_eq!(enc(&Stop::Axis(AxisSel::All)), b"L:W\r\n");
@@ -686,18 +745,18 @@ mod tests {
             .encode(&mut out)
             .is_err()
         );
+        assert!(MoveAbsolute::one(5, 1).encode(&mut out).is_err());
         assert!(
-            MoveAbsolute { axis: 5, pulses: 1 }
+            MoveAbsolute::one(1, 1_000_000_000)
                 .encode(&mut out)
                 .is_err()
         );
+        assert!(MoveAbsolute::all(vec![]).encode(&mut out).is_err());
+        assert!(MoveAbsolute::all(vec![0; 5]).encode(&mut out).is_err());
         assert!(
-            MoveAbsolute {
-                axis: 1,
-                pulses: 1_000_000_000
-            }
-            .encode(&mut out)
-            .is_err()
+            MoveRelative::all(vec![0, 1_000_000_000])
+                .encode(&mut out)
+                .is_err()
         );
         assert!(
             SetSpeed {
@@ -760,11 +819,26 @@ mod tests {
     fn device_side_decodes_requests() {
         assert_eq!(
             MoveAbsolute::decode("A:1-P20000\r\n").unwrap(),
-            MoveAbsolute {
-                axis: 1,
-                pulses: -20000
-            }
+            MoveAbsolute::one(1, -20000)
         );
+        assert_eq!(
+            MoveRelative::decode("M:W+P1000+P0").unwrap(),
+            MoveRelative::all(vec![1000, 0])
+        );
+        assert_eq!(
+            MoveAbsolute::decode("A:W-P20+P0\r\n").unwrap(),
+            MoveAbsolute::all(vec![-20, 0])
+        );
+        for bad in [
+            "A:W",
+            "A:W+P",
+            "A:W+P1P2",
+            "A:W1+P1",
+            "A:W+P1+P2+P3+P4+P5",
+            "A:W+1",
+        ] {
+            assert!(MoveAbsolute::decode(bad).is_err(), "{bad}");
+        }
         assert_eq!(Stop::decode("L:E").unwrap(), Stop::Emergency);
         assert_eq!(Home::decode("H:W").unwrap(), Home { axis: AxisSel::All });
         assert!(MoveAbsolute::decode("A:1P20").is_err());
@@ -779,12 +853,20 @@ mod tests {
         #[test]
         fn moves_and_speeds_round_trip(axis in 1u8..=4, pulses in -MAX_PULSES..=MAX_PULSES,
                                        min in 1u32..=1000, extra in 0u32..=10_000, accel in 0u32..=MAX_ACCEL_MS) {
-            let m = MoveAbsolute { axis, pulses };
+            let m = MoveAbsolute::one(axis, pulses);
             prop_assert_eq!(MoveAbsolute::decode(std::str::from_utf8(&enc(&m)).unwrap()).unwrap(), m);
-            let r = MoveRelative { axis, pulses };
+            let r = MoveRelative::one(axis, pulses);
             prop_assert_eq!(MoveRelative::decode(std::str::from_utf8(&enc(&r)).unwrap()).unwrap(), r);
             let d = SetSpeed { axis, min_pps: min, max_pps: min + extra, accel_ms: accel };
             prop_assert_eq!(SetSpeed::decode(std::str::from_utf8(&enc(&d)).unwrap()).unwrap(), d);
+        }
+
+        #[test]
+        fn both_axis_moves_round_trip(values in proptest::collection::vec(-MAX_PULSES..=MAX_PULSES, 1..=4)) {
+            let m = MoveAbsolute::all(values.clone());
+            prop_assert_eq!(MoveAbsolute::decode(std::str::from_utf8(&enc(&m)).unwrap()).unwrap(), m);
+            let r = MoveRelative::all(values);
+            prop_assert_eq!(MoveRelative::decode(std::str::from_utf8(&enc(&r)).unwrap()).unwrap(), r);
         }
 
         #[test]

@@ -10,8 +10,19 @@
 //! new link if need be), so a lost move never leaves the stage running.
 //!
 //! Positions are converted with [`ShotConfig::pulses_per_m`] and checked
-//! against [`ShotConfig::travel_m`] before anything is sent
-//! ([`ShotError::OutOfRange`]). `NG` replies become [`ShotError::Rejected`].
+//! against [`ShotConfig::travel_m`] and the controller model's pulse range
+//! ([`ShotModel::max_pulses`]; a SHOT-702 takes ±268 435 455) before anything
+//! is sent ([`ShotError::OutOfRange`], [`ShotError::PulseRange`], both kind
+//! `OutOfRange`). `NG` replies become [`ShotError::Rejected`].
+//!
+//! [`ShotDriver::move_all_absolute`] and [`ShotDriver::move_all_relative`]
+//! move every axis of the controller in one command (`A:W+P..+P..`, then
+//! `G:`), each axis scaled and checked with its [`AxisScale`]
+//! ([`ShotConfig::other_axes`] for the axes beside the stage's).
+//!
+//! The line: [`ShotDriver::open_serial`] opens the port with the model's
+//! settings ([`ShotModel::line_settings`]: 38400 Bd with RTS/CTS for a
+//! SHOT-702), so a configuration names the model, not a baud rate.
 //! Link failures drop the stream; the next request reconnects through the
 //! [`Connector`] (counted in [`LinkStats::reconnects`]); requests are not
 //! retried automatically.
@@ -21,19 +32,32 @@ use std::time::Duration;
 use tokio::time::Instant;
 
 use crate::device::TranslationStage;
-use crate::serial::Connector;
 use crate::serial::line::{LineEvent, LineSplitter};
 use crate::serial::link::{Link, LinkFailure};
+use crate::serial::{Connector, SerialConnector};
 use crate::shot::codec::{
     Ack, AxisSel, Home, Motion, MoveAbsolute, MoveRelative, QueryReady, QueryStatus, QueryVersion,
     SetSpeed, ShotCommand, Status, Stop,
 };
-use crate::shot::{MAX_LINE, ShotError};
+use crate::shot::{MAX_LINE, ShotError, ShotModel};
 use crate::stats::LinkStats;
+
+/// The scale and travel of one controller axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AxisScale {
+    /// Controller axis, from 1.
+    pub axis: u8,
+    /// Pulses per metre of travel.
+    pub pulses_per_m: f64,
+    /// Allowed positions `(min_m, max_m)` relative to the origin.
+    pub travel_m: (f64, f64),
+}
 
 /// One stage axis on a SHOT controller.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ShotConfig {
+    /// The controller model: line settings, axis count, pulse range.
+    pub model: ShotModel,
     /// Controller axis, from 1.
     pub axis: u8,
     /// Pulses per metre of travel (e.g. 500 000 for 2 µm per pulse).
@@ -46,46 +70,95 @@ pub struct ShotConfig {
     pub move_timeout: Duration,
     /// Pause between two `!:` polls while a move runs.
     pub poll_interval: Duration,
+    /// The controller's other axes, for both-axis (`W`) moves; empty when
+    /// only [`axis`](Self::axis) is driven.
+    pub other_axes: Vec<AxisScale>,
 }
 
 impl ShotConfig {
+    /// Axis 1 of a SHOT-702 with a 2 µm/pulse stage and 50 mm of travel.
+    pub fn shot702_axis1() -> Self {
+        Self {
+            model: ShotModel::Shot702,
+            ..Self::shot302_axis1()
+        }
+    }
+
     /// Axis 1 of a SHOT-302GS with a 2 µm/pulse stage and 50 mm of travel.
     pub fn shot302_axis1() -> Self {
         Self {
+            model: ShotModel::Shot302Gs,
             axis: 1,
             pulses_per_m: 500_000.0,
             travel_m: (0.0, 0.05),
             request_timeout: Duration::from_secs(1),
             move_timeout: Duration::from_secs(60),
             poll_interval: Duration::from_millis(50),
+            other_axes: Vec::new(),
         }
     }
 
-    /// Check the numbers make sense.
-    pub fn validate(&self) -> Result<(), ShotError> {
-        let (min, max) = self.travel_m;
-        let problems = [
-            (
-                !(1..=crate::shot::codec::MAX_AXIS).contains(&self.axis),
-                "axis must be 1..=4",
-            ),
-            (
-                !(self.pulses_per_m.is_finite() && self.pulses_per_m > 0.0),
-                "pulses_per_m must be positive",
-            ),
-            (
-                !(min.is_finite() && max.is_finite() && min <= max),
-                "travel_m must be a finite (min, max) pair",
-            ),
-            (
-                self.request_timeout.is_zero() || self.move_timeout.is_zero(),
-                "timeouts must not be zero",
-            ),
-        ];
-        match problems.iter().find(|(bad, _)| *bad) {
-            Some((_, what)) => Err(ShotError::InvalidInput(format!("stage config: {what}"))),
-            None => Ok(()),
+    /// The driven axis' scale and travel.
+    pub fn scale(&self) -> AxisScale {
+        AxisScale {
+            axis: self.axis,
+            pulses_per_m: self.pulses_per_m,
+            travel_m: self.travel_m,
         }
+    }
+
+    /// The scale of controller axis `axis`, if configured.
+    pub fn axis_scale(&self, axis: u8) -> Option<AxisScale> {
+        std::iter::once(self.scale())
+            .chain(self.other_axes.iter().copied())
+            .find(|a| a.axis == axis)
+    }
+
+    /// A connector for the port at `path` with the model's line settings.
+    pub fn serial_connector(&self, path: impl Into<String>) -> SerialConnector {
+        SerialConnector::new(path, self.model.line_settings())
+    }
+
+    /// Check the numbers make sense (axes exist on the model, travel in its
+    /// pulse range).
+    pub fn validate(&self) -> Result<(), ShotError> {
+        let bad = |what: String| Err(ShotError::InvalidInput(format!("stage config: {what}")));
+        if self.request_timeout.is_zero() || self.move_timeout.is_zero() {
+            return bad("timeouts must not be zero".into());
+        }
+        let axes = self.model.axes();
+        let mut seen = Vec::new();
+        for a in std::iter::once(self.scale()).chain(self.other_axes.iter().copied()) {
+            let (min, max) = a.travel_m;
+            if !(1..=axes).contains(&a.axis) {
+                return bad(format!(
+                    "axis must be 1..={axes} on a {}, got {}",
+                    self.model, a.axis
+                ));
+            }
+            if seen.contains(&a.axis) {
+                return bad(format!("axis {} is configured twice", a.axis));
+            }
+            seen.push(a.axis);
+            if !(a.pulses_per_m.is_finite() && a.pulses_per_m > 0.0) {
+                return bad(format!("axis {}: pulses_per_m must be positive", a.axis));
+            }
+            if !(min.is_finite() && max.is_finite() && min <= max) {
+                return bad(format!(
+                    "axis {}: travel_m must be a finite (min, max) pair",
+                    a.axis
+                ));
+            }
+            let reach = min.abs().max(max.abs()) * a.pulses_per_m;
+            let limit = self.model.max_pulses() as f64;
+            if reach > limit {
+                return bad(format!(
+                    "axis {}: travel_m reaches {reach:.0} pulses, beyond the {}'s ±{limit:.0}",
+                    a.axis, self.model
+                ));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -94,6 +167,16 @@ pub struct ShotDriver<C> {
     link: Link<C>,
     lines: LineSplitter,
     config: ShotConfig,
+}
+
+impl ShotDriver<SerialConnector> {
+    /// A driver on the serial port at `path`, opened (on the first request,
+    /// and again after a disconnect) with the line settings of
+    /// `config.model`: 38400 Bd 8N1 with RTS/CTS for a SHOT-702.
+    pub fn open_serial(path: impl Into<String>, config: ShotConfig) -> Result<Self, ShotError> {
+        let connector = config.serial_connector(path);
+        ShotDriver::new(connector, config)
+    }
 }
 
 impl<C: Connector> ShotDriver<C> {
@@ -228,12 +311,19 @@ impl<C: Connector> ShotDriver<C> {
     }
 
     fn to_pulses(&self, position_m: f64) -> Result<i64, ShotError> {
+        self.axis_pulses(self.config.scale(), position_m)
+    }
+
+    /// `position_m` of `axis` in pulses, checked against its travel and the
+    /// model's pulse range.
+    fn axis_pulses(&self, axis: AxisScale, position_m: f64) -> Result<i64, ShotError> {
         if !position_m.is_finite() {
             return Err(ShotError::InvalidInput(format!(
-                "position {position_m} m is not finite"
+                "axis {}: position {position_m} m is not finite",
+                axis.axis
             )));
         }
-        let (min_m, max_m) = self.config.travel_m;
+        let (min_m, max_m) = axis.travel_m;
         if !(min_m..=max_m).contains(&position_m) {
             return Err(ShotError::OutOfRange {
                 value_m: position_m,
@@ -242,20 +332,95 @@ impl<C: Connector> ShotDriver<C> {
             });
         }
         // In travel, so the product is small: the cast cannot saturate.
-        Ok((position_m * self.config.pulses_per_m).round() as i64)
+        let pulses = (position_m * axis.pulses_per_m).round() as i64;
+        self.config.model.check_pulses(axis.axis, pulses)
+    }
+
+    fn position_pulses(&self, status: &Status, axis: u8) -> Result<i64, ShotError> {
+        status
+            .positions_pulses
+            .get(usize::from(axis - 1))
+            .copied()
+            .ok_or_else(|| ShotError::Protocol {
+                command: "Q:".into(),
+                what: format!("no position for axis {axis}"),
+                reply: format!("{:?}", status.positions_pulses),
+            })
     }
 
     fn axis_position_m(&self, status: &Status) -> Result<f64, ShotError> {
-        let index = usize::from(self.config.axis - 1);
-        status
-            .positions_pulses
-            .get(index)
-            .map(|&p| p as f64 / self.config.pulses_per_m)
-            .ok_or_else(|| ShotError::Protocol {
-                command: "Q:".into(),
-                what: format!("no position for axis {}", self.config.axis),
-                reply: format!("{:?}", status.positions_pulses),
+        Ok(self.position_pulses(status, self.config.axis)? as f64 / self.config.pulses_per_m)
+    }
+
+    /// Every axis of the model, with its scale (all must be configured).
+    fn all_axes(&self, given: usize) -> Result<Vec<AxisScale>, ShotError> {
+        let n = self.config.model.axes();
+        if given != usize::from(n) {
+            return Err(ShotError::InvalidInput(format!(
+                "a both-axis move on a {} takes {n} positions, got {given}",
+                self.config.model
+            )));
+        }
+        (1..=n)
+            .map(|axis| {
+                self.config.axis_scale(axis).ok_or_else(|| {
+                    ShotError::InvalidInput(format!(
+                        "axis {axis} has no scale and travel: add it to ShotConfig::other_axes"
+                    ))
+                })
             })
+            .collect()
+    }
+
+    /// Move every axis of the controller to `positions_m` (axis 1 first) in
+    /// one command: `A:W±P..±P..`, `G:`, wait, check the limit sensors. Every
+    /// target is checked before anything is sent.
+    pub async fn move_all_absolute(&mut self, positions_m: &[f64]) -> Result<(), ShotError> {
+        let axes = self.all_axes(positions_m.len())?;
+        let pulses = axes
+            .iter()
+            .zip(positions_m)
+            .map(|(a, &p)| self.axis_pulses(*a, p))
+            .collect::<Result<Vec<_>, _>>()?;
+        let command = MoveAbsolute::all(pulses);
+        self.act(&command).await?;
+        self.go_and_wait_all(command.line(), &axes).await
+    }
+
+    /// Move every axis by `distances_m` (axis 1 first) in one command:
+    /// `Q:` for the present positions, then `M:W±P..±P..`, `G:`, wait, check.
+    /// Every target is checked before the move is sent.
+    pub async fn move_all_relative(&mut self, distances_m: &[f64]) -> Result<(), ShotError> {
+        let axes = self.all_axes(distances_m.len())?;
+        if let Some(d) = distances_m.iter().find(|d| !d.is_finite()) {
+            return Err(ShotError::InvalidInput(format!(
+                "distance {d} m is not finite"
+            )));
+        }
+        let status = self.status().await?;
+        let mut steps = Vec::with_capacity(axes.len());
+        for (a, &d) in axes.iter().zip(distances_m) {
+            let now = self.position_pulses(&status, a.axis)?;
+            let target = self.axis_pulses(*a, now as f64 / a.pulses_per_m + d)?;
+            steps.push(self.config.model.check_pulses(a.axis, target - now)?);
+        }
+        let command = MoveRelative::all(steps);
+        self.act(&command).await?;
+        self.go_and_wait_all(command.line(), &axes).await
+    }
+
+    async fn go_and_wait_all(&mut self, what: String, axes: &[AxisScale]) -> Result<(), ShotError> {
+        self.act(&crate::shot::codec::Go).await?;
+        self.wait_ready(what.clone()).await?;
+        let status = self.status().await?;
+        if let Some(a) = axes.iter().find(|a| status.limits.at_limit(a.axis)) {
+            self.link.stats.device_errors += 1;
+            return Err(ShotError::LimitSensor {
+                axis: a.axis,
+                command: what,
+            });
+        }
+        Ok(())
     }
 
     /// Poll `!:` until ready; on overrun, stop the axis and report a timeout.
@@ -314,10 +479,7 @@ impl<C: Connector> TranslationStage for ShotDriver<C> {
 
     async fn move_absolute(&mut self, position_m: f64) -> Result<(), ShotError> {
         let pulses = self.to_pulses(position_m)?;
-        let command = MoveAbsolute {
-            axis: self.config.axis,
-            pulses,
-        };
+        let command = MoveAbsolute::one(self.config.axis, pulses);
         self.act(&command).await?;
         self.go_and_wait(command.line()).await
     }
@@ -331,11 +493,12 @@ impl<C: Connector> TranslationStage for ShotDriver<C> {
         let status = self.status().await?;
         let now_m = self.axis_position_m(&status)?;
         let target = self.to_pulses(now_m + distance_m)?;
-        let now_pulses = status.positions_pulses[usize::from(self.config.axis - 1)];
-        let command = MoveRelative {
-            axis: self.config.axis,
-            pulses: target - now_pulses,
-        };
+        let now_pulses = self.position_pulses(&status, self.config.axis)?;
+        let step = self
+            .config
+            .model
+            .check_pulses(self.config.axis, target - now_pulses)?;
+        let command = MoveRelative::one(self.config.axis, step);
         self.act(&command).await?;
         self.go_and_wait(command.line()).await
     }

@@ -1,5 +1,5 @@
-//! Optosigma SHOT-style stage controller (SHOT-302GS/304GS family): codec and
-//! driver.
+//! Optosigma / Sigma Koki SHOT stage controllers (SHOT-702, SHOT-302GS,
+//! SHOT-304GS): codec and driver.
 //!
 //! The PSD calibration moves a translation stage on RS-232 with the SHOT ASCII
 //! command set. As for GCS, the protocol core is sans-IO:
@@ -9,21 +9,25 @@
 //!   [`crate::serial::line::LineSplitter`];
 //! - [`driver`]: the tokio shell implementing
 //!   [`TranslationStage`](crate::device::TranslationStage) with pulses ↔ metres
-//!   conversion, travel limits checked before sending, busy polling with a
-//!   deadline, timeouts, reconnects and counters.
+//!   conversion, travel and pulse limits checked before sending, both-axis
+//!   (`W`) moves, busy polling with a deadline, timeouts, reconnects and
+//!   counters;
+//! - [`model`]: per controller model the line settings (the SHOT-702 talks at
+//!   38400 Bd with RTS/CTS), axis count and pulse range the driver relies on.
 //!
 //! # Example
 //!
 //! ```no_run
 //! use bpc_drivers::device::TranslationStage;
-//! use bpc_drivers::serial::SerialConnector;
 //! use bpc_drivers::shot::{ShotConfig, ShotDriver, ShotError};
 //!
 //! async fn scan_start() -> Result<(), ShotError> {
-//!     let port = SerialConnector { path: "/dev/ttyUSB1".into(), baud: 9600 };
-//!     let mut stage = ShotDriver::new(port, ShotConfig::shot302_axis1())?;
+//!     // The model picks the line: a SHOT-702 is opened at 38400 Bd with RTS/CTS.
+//!     let mut stage = ShotDriver::open_serial("/dev/ttyUSB1", ShotConfig::shot702_axis1())?;
 //!     stage.home().await?; // H:1, then !: until R
-//!     stage.move_absolute(0.010).await // A:1+P5000, G:, !: until R, Q:
+//!     stage.move_absolute(0.010).await?; // A:1+P5000, G:, !: until R, Q:
+//!     // Both axes in one command (needs axis 2 in `other_axes`): A:W+P5000+P0, G:, ...
+//!     Ok(())
 //! }
 //! ```
 //!
@@ -37,11 +41,13 @@
 
 pub mod codec;
 pub mod driver;
+pub mod model;
 
 use std::time::Duration;
 
 pub use codec::{AxisSel, Motion, ShotCommand, Status};
-pub use driver::{ShotConfig, ShotDriver};
+pub use driver::{AxisScale, ShotConfig, ShotDriver};
+pub use model::ShotModel;
 
 use crate::error::{Error, ErrorKind};
 use crate::serial::TransportError;
@@ -107,6 +113,18 @@ pub enum ShotError {
     /// An argument that cannot be encoded, or an invalid configuration.
     #[error("invalid SHOT request: {0}")]
     InvalidInput(String),
+    /// A pulse count beyond what the controller model accepts; nothing was sent.
+    #[error("axis {axis}: {pulses} pulses is beyond the {model}'s ±{max}; nothing was sent")]
+    PulseRange {
+        /// The controller model.
+        model: &'static str,
+        /// The axis, from 1.
+        axis: u8,
+        /// The pulse count asked for.
+        pulses: i64,
+        /// The model's limit (either sign).
+        max: i64,
+    },
     /// The target lies outside the configured travel; nothing was sent.
     #[error(
         "target {value_m} m is outside the configured travel [{min_m}, {max_m}] m; nothing was sent"
@@ -126,7 +144,9 @@ impl Error for ShotError {
         match self {
             ShotError::Transport(e) => e.kind(),
             ShotError::Rejected { .. } => ErrorKind::Device,
-            ShotError::LimitSensor { .. } | ShotError::OutOfRange { .. } => ErrorKind::OutOfRange,
+            ShotError::LimitSensor { .. }
+            | ShotError::OutOfRange { .. }
+            | ShotError::PulseRange { .. } => ErrorKind::OutOfRange,
             ShotError::Timeout { .. } => ErrorKind::Timeout,
             ShotError::Disconnected { .. } => ErrorKind::Disconnected,
             ShotError::Protocol { .. } | ShotError::BadRequest { .. } => ErrorKind::Protocol,
@@ -152,6 +172,7 @@ pub fn exercise_reply_parsers(bytes: &[u8]) -> usize {
                 let _ = codec::QueryVersion.parse_reply(&line);
                 let _ = codec::Go.parse_reply(&line);
                 let _ = codec::MoveAbsolute::decode(&line);
+                let _ = codec::MoveRelative::decode(&line);
                 let _ = codec::SetSpeed::decode(&line);
                 let _ = codec::Stop::decode(&line);
             }

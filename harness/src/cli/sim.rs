@@ -9,7 +9,10 @@ use bpc_drivers::selector::Selector;
 use bpc_drivers::serial::BoxedStream;
 use bpc_sim::bench::Bench;
 use bpc_sim::virtual_bench::shell::{ShellOptions, run};
-use bpc_sim::virtual_bench::{BenchOptions, ClockMode, PiezoDriver, SerialPort, VirtualBench};
+use bpc_sim::virtual_bench::uart::DeviceUart;
+use bpc_sim::virtual_bench::{
+    BenchOptions, ClockMode, PiezoDriver, STAGE_CONTROLLER, SerialPort, VirtualBench,
+};
 use tokio_serial::SerialPort as _;
 
 /// The virtual bench.
@@ -29,7 +32,8 @@ enum SimCommand {
 ///
 /// CAN devices answer on the bus given by --bus. Serial devices get
 /// pseudo-terminals, linked as DIR/pzt1-gcs, DIR/pzt2-gcs and DIR/stage-shot
-/// when --serial-dir is given. Without --realtime the bench runs in lockstep: the
+/// when --serial-dir is given (the stage is a SHOT-702: open it at 38400 Bd
+/// with RTS/CTS; at another baud rate it hears only framing errors). Without --realtime the bench runs in lockstep: the
 /// plant advances one sample per SYNC frame from the host and never on its own.
 #[derive(Debug, clap::Args)]
 struct ServeArgs {
@@ -117,7 +121,15 @@ fn serve(args: ServeArgs) -> anyhow::Result<ExitCode> {
                 std::os::unix::fs::symlink(&tty, &link)
                     .with_context(|| format!("linking {} to {tty}", link.display()))?;
                 println!("serial device {}: {} -> {tty}", port.name(), link.display());
-                streams.push((port, Box::new(near)));
+                let stream: BoxedStream = match port {
+                    // The stage controller's UART: a host at another baud rate
+                    // than the model's gets framing errors, as on the bench.
+                    SerialPort::Stage => {
+                        Box::new(DeviceUart::new(near, STAGE_CONTROLLER.line_settings()).0)
+                    }
+                    _ => Box::new(near),
+                };
+                streams.push((port, stream));
                 far_ends.push(far);
             }
         }

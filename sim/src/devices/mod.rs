@@ -31,8 +31,11 @@
 //!   (PROTOCOL.md).
 //! - [`gcs`]: a PI E-727-style piezo controller for one tip/tilt mirror (servo,
 //!   targets, limits, `ERR?` latch, fault injection).
-//! - [`shot`]: an Optosigma SHOT-302GS-style stage controller commanding the
-//!   plant's [`Stage`](crate::plant::stage::Stage).
+//! - [`shot`]: an Optosigma / Sigma Koki SHOT stage controller (a SHOT-702 by
+//!   default; any model's axes, pulse range and `W` moves) commanding the
+//!   plant's [`Stage`](crate::plant::stage::Stage). Its serial line (what a
+//!   host at the wrong baud rate gets) is modelled where the bytes are, in
+//!   [`crate::virtual_bench::uart`].
 
 pub mod adc;
 pub mod can_link;

@@ -24,16 +24,19 @@
 //! shell's `BenchCommand` and collect it with [`VirtualBench::take_truth`].
 //!
 //! `shell` is the thin tokio layer that connects a core to a CAN bus (in-process
-//! or SocketCAN) and to byte streams (pseudo-terminals, TCP).
+//! or SocketCAN) and to byte streams (pseudo-terminals, TCP); `uart` is a
+//! device's serial port on a pseudo-terminal, which garbles a host at the
+//! wrong baud rate as a real UART does.
 
 pub mod shell;
+pub mod uart;
 
 use std::collections::VecDeque;
 use std::time::Duration;
 
 use bpc_drivers::can::node::{NodeId, SYNC_ID};
 use bpc_drivers::can::{CanFrame, CanId};
-use bpc_drivers::shot::ShotConfig;
+use bpc_drivers::shot::{ShotConfig, ShotModel};
 
 use crate::bench::Bench;
 use crate::devices::adc::{AdcBoardConfig, BoardConfigError, VirtualAdcBoard};
@@ -43,13 +46,15 @@ use crate::devices::shot::ShotController;
 use crate::plant::stage::StageSpec;
 use crate::plant::{NoPlant, Plant, PlantFaults, PlantSample};
 
-/// The host's stage-driver configuration for a bench's stage (SHOT axis 1, the
-/// bench's pulses per metre and travel), so hosts need not restate the bench;
-/// the move deadline allows a full-travel move at the stage's speed twice over.
+/// The host's stage-driver configuration for a bench's stage (axis 1 of the
+/// bench's SHOT-702, the bench's pulses per metre and travel), so hosts need
+/// not restate the bench; the move deadline allows a full-travel move at the
+/// stage's speed twice over.
 pub fn stage_driver_config(stage: &StageSpec) -> ShotConfig {
     let (lo, hi) = stage.travel_pulses;
     let full_travel_s = (hi - lo) as f64 / stage.speed_pulses_per_s;
     ShotConfig {
+        model: STAGE_CONTROLLER,
         axis: 1,
         pulses_per_m: stage.pulses_per_m,
         travel_m: (
@@ -59,8 +64,13 @@ pub fn stage_driver_config(stage: &StageSpec) -> ShotConfig {
         request_timeout: Duration::from_secs(1),
         move_timeout: Duration::from_secs_f64(2.0 * full_travel_s + 1.0),
         poll_interval: Duration::from_millis(10),
+        other_axes: Vec::new(),
     }
 }
+
+/// The stage controller the virtual bench has (a SHOT-702: 38400 Bd with
+/// RTS/CTS on its serial line, `bpc sim serve` serves it so).
+pub const STAGE_CONTROLLER: ShotModel = ShotModel::Shot702;
 
 /// How the plant's time advances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -190,7 +200,7 @@ impl VirtualBench {
             psd: board(NodeId::PSD)?,
             dac: VirtualDacBoard::new(DacBoardConfig::for_plant(&cfg), Duration::ZERO)?,
             gcs: [gcs(&cfg.pzt1.x, &cfg.pzt1.y), gcs(&cfg.pzt2.x, &cfg.pzt2.y)],
-            stage: ShotController::default(),
+            stage: ShotController::with_model(STAGE_CONTROLLER, "V1.00"),
             truth: None,
             plant,
             options,
