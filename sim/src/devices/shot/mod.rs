@@ -42,7 +42,7 @@
 //! - malformed or unknown lines are `NG`.
 //!
 //! The serial line is modelled apart, where the bytes are:
-//! [`crate::devices::uart::DeviceUart`] gives a host at the wrong baud rate
+//! [`crate::virtual_bench::uart::DeviceUart`] gives a host at the wrong baud rate
 //! what a real UART does (framing errors both ways).
 //!
 //! Fault injection ([`ShotFaults`]): stop answering (input swallowed, nothing
