@@ -291,3 +291,69 @@ async fn four_samples_per_frame_fit_the_same_bus_with_nothing_dropped() {
         out.status_latency
     );
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_transmit_queue_that_stays_full_is_the_bus_blocking_and_the_board_reports_the_loss() {
+    // No node acknowledges for 20 ms (an unpowered board on a real bus): the
+    // interface's queue of 10 fills and refuses frames (ENOBUFS), the shell
+    // keeps the refused frame, the NF board's FIFO overflows and says so.
+    let seed = 7;
+    let name = "rt-fifo-held";
+    let mut bench = VirtualBench::new(
+        &Bench::virgo_lab(),
+        BenchOptions {
+            seed,
+            clock: ClockMode::Timed,
+            ..BenchOptions::default()
+        },
+    )
+    .unwrap();
+    bench.set_realtime_tx(true);
+    let bus = LoopbackSocket::open(name, &OpenOptions::fd());
+    let wire = bus.bus();
+    let host = LoopbackSocket::open(name, &OpenOptions::fd());
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel();
+    let shell = tokio::spawn(run(
+        bench,
+        bus,
+        Vec::new(),
+        ShellOptions::default(),
+        stop_rx,
+    ));
+    let mut nf = AdcDriver::new(host, NodeId::NF, LinkConfig::default()).unwrap();
+    nf.configure(AdcConfig {
+        rate_hz: 10_000.0,
+        gain: 0,
+        samples_per_frame: 4,
+    })
+    .await
+    .unwrap();
+    nf.start().await.unwrap();
+    let mut blocks = vec![nf.next_block().await.unwrap()];
+    wire.hold_tx();
+    tokio::time::sleep(Duration::from_millis(20)).await;
+    wire.release_tx();
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_millis(200) {
+        blocks.push(nf.next_block().await.unwrap());
+    }
+    let missing = nf.stats().missing_samples;
+    nf.stop().await.unwrap();
+    stop_tx.send(()).unwrap();
+    let (_bench, stats) = shell.await.unwrap().unwrap();
+    check_received(&blocks, &reference_nf(seed, 6_000));
+    assert!(stats.tx_queue_full > 0, "{stats:?}");
+    // 20 ms at 10 kHz in frames of 4 is 50 frames; the bus queue holds 10,
+    // the shell the one refused, the FIFO 32: at least 7 frames (28 samples)
+    // were lost, and reported.
+    assert!(stats.tx_dropped[0] >= 7, "{stats:?}");
+    assert!(missing >= 28, "{missing} samples missing");
+    assert_eq!(stats.bus_errors, 0, "a full queue is not a bus error");
+    for b in &blocks[1..] {
+        assert_eq!(
+            b.flags & adc_flags::OVERFLOW != 0,
+            b.gap_before > 0,
+            "{b:?}"
+        );
+    }
+}

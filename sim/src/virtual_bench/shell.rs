@@ -22,6 +22,9 @@ use tokio::sync::{mpsc, oneshot, watch};
 
 use super::{ClockMode, SerialPort, VirtualBench};
 
+/// How long the shell waits before sending again into a full transmit queue.
+const TX_QUEUE_RETRY: Duration = Duration::from_micros(200);
+
 /// Why the shell stopped on its own.
 #[derive(Debug, thiserror::Error)]
 pub enum ShellError {
@@ -54,6 +57,9 @@ pub struct ShellStats {
     pub bus_errors: u64,
     /// Serial bytes in.
     pub serial_bytes_in: u64,
+    /// Sends the interface refused with a full transmit queue (the frame
+    /// was kept and sent later).
+    pub tx_queue_full: u64,
     /// Stream frames the ADC boards `[NF, FF, PSD]` dropped because their
     /// transmit FIFO was full (only with bounded FIFOs: real time).
     pub tx_dropped: [u64; 3],
@@ -164,9 +170,19 @@ pub async fn run_reporting<B: CanBus>(
         // Send what is waiting: first what the core returned, then the boards'
         // bounded FIFOs, until the next tick is due (virtual time keeps up with
         // the clock; what the bus cannot carry stays in the FIFOs, which drop).
+        let mut queue_full = false;
         while let Some(f) = direct.pop_front().or_else(|| bench.pop_tx()) {
             match can.send(&f).await {
                 Ok(()) => stats.frames_out += 1,
+                // The interface's transmit queue is full (ENOBUFS on a real
+                // can0): the bus is busy, the frame is not lost. It goes first
+                // when the shell next sends; meanwhile the FIFOs fill.
+                Err(CanError::TxQueueFull { .. }) => {
+                    stats.tx_queue_full += 1;
+                    direct.push_front(f);
+                    queue_full = true;
+                    break;
+                }
                 Err(_) => stats.bus_errors += 1,
             }
             if timed && bench.tx_bounded() {
@@ -221,6 +237,9 @@ pub async fn run_reporting<B: CanBus>(
                 timed = now_timed;
                 out
             }
+            // A full transmit queue drains at the bus's pace: try again soon
+            // (in lockstep nothing else would wake the shell).
+            _ = tokio::time::sleep(TX_QUEUE_RETRY), if queue_full => Vec::new(),
             _ = tokio::time::sleep_until(next_tick), if timed => {
                 let now = tokio::time::Instant::now();
                 // Ticks missed while busy are not made up one by one: the
