@@ -1,10 +1,10 @@
 //! The machinery every FFT-based estimator shares: cutting a stream into overlapping segments with
 //! bounded memory, and turning one segment into scaled one-sided periodogram bins.
 
-use std::sync::Arc;
+use std::sync::{Arc, LazyLock, Mutex};
 
 use num_complex::Complex64;
-use rustfft::{Fft, FftPlanner};
+use realfft::{RealFftPlanner, RealToComplex};
 
 use super::{Detrend, Scaling, SpectraError, Window, invalid};
 
@@ -56,6 +56,12 @@ impl Segmenter {
                 });
             }
             self.seen += first.len();
+            if self.bufs.iter().all(Vec::is_empty) {
+                // Nothing pending: cut the segments straight from the caller's chunks (no copy of
+                // a long record) and keep only the unconsumed tail.
+                self.segments_of(chunks, first.len(), on_segment);
+                return Ok(());
+            }
         }
         for (buf, chunk) in self.bufs.iter_mut().zip(chunks) {
             buf.extend_from_slice(chunk);
@@ -80,13 +86,45 @@ impl Segmenter {
     }
 }
 
+impl Segmenter {
+    /// The segments of `chunks` (each `n` samples, nothing buffered before them), then their
+    /// unconsumed tail into the buffers.
+    fn segments_of(&mut self, chunks: &[&[f64]], n: usize, mut on_segment: impl FnMut(&[&[f64]])) {
+        let mut pos = 0;
+        let mut views: Vec<&[f64]> = Vec::with_capacity(chunks.len());
+        while n - pos >= self.len {
+            views.clear();
+            views.extend(chunks.iter().map(|c| &c[pos..pos + self.len]));
+            on_segment(&views);
+            pos += self.step;
+        }
+        // `step <= len`, so `pos <= n` here, as in `push`.
+        for (buf, chunk) in self.bufs.iter_mut().zip(chunks) {
+            buf.extend_from_slice(&chunk[pos..]);
+        }
+    }
+}
+
+/// One planner for the process: a plan (twiddles, the factorisation) is made once per length and
+/// shared by every estimator of that length (planning a 100 000-point FFT costs about as much as
+/// running it a few times; a bank of channels or a service restarting its estimators pays it
+/// once).
+static PLANNER: LazyLock<Mutex<RealFftPlanner<f64>>> =
+    LazyLock::new(|| Mutex::new(RealFftPlanner::new()));
+
 /// Turns a segment into windowed, scaled one-sided FFT bins.
+///
+/// The transform is a real-input FFT (`realfft`): it computes only the `n/2 + 1` one-sided bins,
+/// about half the work of a complex FFT of the same length. Its bins equal the complex FFT's to
+/// rounding (≈ 1e-15 relative of the largest bin).
 pub(crate) struct Periodogram {
-    fft: Arc<dyn Fft<f64>>,
+    fft: Arc<dyn RealToComplex<f64>>,
     window: Vec<f64>,
     detrend: Detrend,
+    /// The one-sided bins of the last segment.
     work: Vec<Complex64>,
     scratch: Vec<Complex64>,
+    /// The detrended, windowed segment (the FFT's input, overwritten by it).
     real: Vec<f64>,
     /// Σw and Σw² of the window.
     pub(crate) sum_w: f64,
@@ -119,16 +157,21 @@ impl Clone for Periodogram {
 
 impl Periodogram {
     pub(crate) fn new(len: usize, window: Window, detrend: Detrend) -> Self {
-        let fft = FftPlanner::new().plan_fft_forward(len);
+        // A poisoned lock only means another thread panicked while planning; the cache is
+        // still a valid map of plans.
+        let fft = PLANNER
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .plan_fft_forward(len);
         let w = window.coefficients(len);
         let sum_w = w.iter().sum();
         let sum_w2 = w.iter().map(|v| v * v).sum();
-        let scratch = vec![Complex64::default(); fft.get_inplace_scratch_len()];
+        let scratch = fft.make_scratch_vec();
         Self {
+            work: fft.make_output_vec(),
             fft,
             window: w,
             detrend,
-            work: vec![Complex64::default(); len],
             scratch,
             real: vec![0.0; len],
             sum_w,
@@ -152,15 +195,26 @@ impl Periodogram {
         if segment.iter().any(|v| !v.is_finite()) {
             return None;
         }
-        self.real.copy_from_slice(segment);
-        self.detrend.apply(&mut self.real);
-        for ((z, x), w) in self.work.iter_mut().zip(&self.real).zip(&self.window) {
-            *z = Complex64::new(x * w, 0.0);
+        match self.detrend {
+            // The common case in one pass: (x − mean)·w straight into the FFT's input.
+            Detrend::Constant => {
+                let mean = segment.iter().sum::<f64>() / segment.len() as f64;
+                for ((r, x), w) in self.real.iter_mut().zip(segment).zip(&self.window) {
+                    *r = (x - mean) * w;
+                }
+            }
+            _ => {
+                self.real.copy_from_slice(segment);
+                self.detrend.apply(&mut self.real);
+                for (r, w) in self.real.iter_mut().zip(&self.window) {
+                    *r *= w;
+                }
+            }
         }
         self.fft
-            .process_with_scratch(&mut self.work, &mut self.scratch);
-        let bins = self.bins();
-        Some(&self.work[..bins])
+            .process_with_scratch(&mut self.real, &mut self.work, &mut self.scratch)
+            .expect("the buffers are made by the plan, so their lengths match it");
+        Some(&self.work)
     }
 
     /// Per-bin factors that turn `conj(X)·Y` into one-sided density or spectrum values

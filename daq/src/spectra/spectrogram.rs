@@ -128,12 +128,13 @@ pub fn percentile(values: &mut [f64], p: f64) -> Result<f64, SpectraError> {
     if values.is_empty() {
         return Err(SpectraError::NotEnoughData { have: 0, need: 1 });
     }
-    values.sort_unstable_by(f64::total_cmp);
     let idx = p / 100.0 * (values.len() - 1) as f64;
     let lo = idx.floor() as usize;
-    let hi = (lo + 1).min(values.len() - 1);
     let t = idx - lo as f64;
-    let (a, b) = (values[lo], values[hi]);
+    // The two order statistics around the rank, by selection (O(n)) rather than a full sort:
+    // everything right of `lo` after the selection is ≥ it, so its minimum is the next one.
+    let (_, &mut a, right) = values.select_nth_unstable_by(lo, f64::total_cmp);
+    let b = right.iter().copied().min_by(f64::total_cmp).unwrap_or(a);
     let d = b - a;
     // numpy's _lerp: the form that is exact at the nearer end.
     Ok(if t >= 0.5 {
