@@ -26,7 +26,9 @@
 //! points may result.
 //!
 //! ## Estimate
-//! Segment `k` of frequency `j` starts at `⌊k·(1−ξ)·L_j⌋`; it is detrended, windowed with the
+//! Segment `k` of frequency `j` starts at `⌊k·(1−ξ)·L_j⌋` ([`SegmentPlacement::Stepped`], the
+//! default; LTPDA's spreading of the segments over the whole record is
+//! [`SegmentPlacement::Spread`]); it is detrended, windowed with the
 //! periodic window of length `L_j`, and `X = Σ_l w_l x_l e^{−2πi m_j l/L_j}` (computed as one dot
 //! product per segment with a precomputed kernel; the detrend is subtracted analytically). The one-sided PSD is
 //! `2⟨|X|²⟩/(fs·Σw²)` (mean over the `K_j` segments), the power spectrum `2⟨|X|²⟩/(Σw)²`.
@@ -64,6 +66,22 @@ pub struct LpsdConfig {
     pub detrend: Detrend,
     /// Unit of the input samples.
     pub signal_unit: String,
+    /// Where the segments of each frequency start.
+    pub placement: SegmentPlacement,
+}
+
+/// Where the `K_j` segments of one frequency lie in the record.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SegmentPlacement {
+    /// Tröbs & Heinzel's: `K_j = ⌊(N − L_j)/((1−ξ)L_j)⌋ + 1` segments, segment `k` starting at
+    /// `⌊k·(1−ξ)·L_j⌋` (the overlap is exactly `ξ`; the tail shorter than a step is unused).
+    #[default]
+    Stepped,
+    /// LTPDA's (`ltpda_dft.c`, the `lpsd` Python package): `K_j = round((N − L_j)/((1−ξ)L_j) + 1)`
+    /// segments spread evenly from the first sample to the last: the start of segment `k` is the
+    /// accumulated shift `(N − L_j)/(K_j − 1)` rounded half up (the overlap is about `ξ`; every
+    /// sample is used).
+    Spread,
 }
 
 impl LpsdConfig {
@@ -82,6 +100,7 @@ impl LpsdConfig {
             window: Window::Hann,
             detrend: Detrend::Constant,
             signal_unit: "V".to_string(),
+            placement: SegmentPlacement::Stepped,
         }
     }
 
@@ -152,9 +171,38 @@ pub struct LpsdPlan {
 }
 
 /// Number of overlapping segments of `len` in `n` samples with overlap fraction `xi`.
-fn segment_count(n: usize, len: usize, xi: f64) -> usize {
+fn segment_count(n: usize, len: usize, xi: f64, placement: SegmentPlacement) -> usize {
     let step = (1.0 - xi) * len as f64;
-    ((n - len) as f64 / step).floor() as usize + 1
+    match placement {
+        SegmentPlacement::Stepped => ((n - len) as f64 / step).floor() as usize + 1,
+        SegmentPlacement::Spread => ((n - len) as f64 / step + 1.0).round() as usize,
+    }
+}
+
+/// Starts of the `count` segments of `len` in `n` samples.
+fn segment_starts(
+    count: usize,
+    n: usize,
+    len: usize,
+    xi: f64,
+    placement: SegmentPlacement,
+) -> impl Iterator<Item = usize> {
+    let step = (1.0 - xi) * len as f64;
+    // LTPDA accumulates the shift and rounds each start (half up).
+    let shift = if count > 1 {
+        ((n - len) as f64 / (count - 1) as f64).max(1.0)
+    } else {
+        1.0
+    };
+    let mut spread = 0.0_f64;
+    (0..count).map(move |k| match placement {
+        SegmentPlacement::Stepped => (k as f64 * step).floor() as usize,
+        SegmentPlacement::Spread => {
+            let start = ((spread + 0.5).floor() as usize).min(n - len);
+            spread += shift;
+            start
+        }
+    })
 }
 
 /// The frequency plan for `n_samples` samples (see the module docs for the recursion).
@@ -193,7 +241,8 @@ pub fn plan(n_samples: usize, config: &LpsdConfig) -> Result<LpsdPlan, SpectraEr
         p.resolution_hz.push(r);
         p.segment_len.push(len);
         p.bin.push(f / r);
-        p.averages.push(segment_count(n_samples, len, xi));
+        p.averages
+            .push(segment_count(n_samples, len, xi, config.placement));
         f += r;
     }
     Ok(p)
@@ -305,12 +354,10 @@ pub fn lpsd(samples: &[f64], config: &LpsdConfig) -> Result<LogSpectrum, Spectra
         let window = config.window.coefficients(len);
         let s1: f64 = window.iter().sum();
         let s2: f64 = window.iter().map(|w| w * w).sum();
-        let step = (1.0 - config.overlap) * len as f64;
         let k_n = plan.averages[j];
         let kernel = Kernel::new(&window, plan.bin[j]);
         let mut power = 0.0;
-        for k in 0..k_n {
-            let start = (k as f64 * step).floor() as usize;
+        for start in segment_starts(k_n, samples.len(), len, config.overlap, config.placement) {
             let seg = &samples[start..start + len];
             power += kernel.apply(seg, config.detrend).norm_sqr();
         }
