@@ -165,9 +165,12 @@ impl StreamFrame {
             });
         }
         let mut samples = [[0; 4]; MAX_SAMPLES_PER_FRAME];
-        for (k, s) in samples.iter_mut().take(usize::from(count)).enumerate() {
-            for (c, v) in s.iter_mut().enumerate() {
-                *v = get_i24(d, STREAM_HEADER_LEN + 12 * k + 3 * c);
+        // Fixed-size chunks: one length check above, none per byte (the decode runs per frame
+        // of every board, ~7500 frames/s each at 10 kHz).
+        let body = &d[STREAM_HEADER_LEN..STREAM_HEADER_LEN + 12 * usize::from(count)];
+        for (s, sample) in samples.iter_mut().zip(body.chunks_exact(12)) {
+            for (v, b) in s.iter_mut().zip(sample.chunks_exact(3)) {
+                *v = get_i24(b, 0);
             }
         }
         Ok(StreamFrame {
