@@ -30,6 +30,9 @@ fi
 step "cargo test (host suite)"
 cargo test --workspace --locked
 
+step "benchmarks, quick: every benchmark builds, runs and agrees with its peers (speed not judged)"
+ci/bench.sh --quick
+
 step "bpc-daqd: a recording of the service read by the official Python mcap reader"
 BPC_DAQD=target/debug/bpc-daqd ci/recording_check.sh --service
 

@@ -109,4 +109,9 @@ fn main() {
         rand_distr_ns / noise_ns
     );
     println!("  reproduce: cargo bench -p bpc-sim --bench plant_throughput");
+    // The table row of ci/bench.sh (format: daq/benches/peer/mod.rs).
+    println!(
+        "ROW\tplant step (all devices, exact quadrants, 10 kHz)\t{plant_ns:.1} ns/sample = {realtime:.0}× real time (best of {RUNS})\tthe straightforward draws alone (34 rand_distr Gaussians + both quadrants on libm): {peer_ns:.1} ns/sample\t{:.2}× (target ≥ 1000× real time: {verdict})\t- (no result to compare)\tci/bench.sh --only plant_throughput",
+        peer_ns / plant_ns
+    );
 }

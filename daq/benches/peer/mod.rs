@@ -89,10 +89,14 @@ pub fn python() -> String {
     std::env::var("BPC_BENCH_PYTHON").unwrap_or_else(|_| "python3".to_string())
 }
 
-/// `ci/bench/peers/NAME` in this repository.
+/// `ci/bench/peers/NAME` in this repository (found upwards from the benchmark's crate).
 pub fn peer_script(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../ci/bench/peers")
+    let crate_dir = Path::new(env!("CARGO_MANIFEST_DIR"));
+    crate_dir
+        .ancestors()
+        .map(|d| d.join("ci/bench/peers"))
+        .find(|d| d.is_dir())
+        .unwrap_or_else(|| crate_dir.join("ci/bench/peers"))
         .join(name)
 }
 
