@@ -124,23 +124,24 @@ versions="$out_dir/versions.tsv"
 : >"$versions"
 load_before="$(cut -d' ' -f1-3 /proc/loadavg)"
 
+# `--workspace` on every call: the same feature unification as `cargo test --workspace` and
+# clippy, so the benchmarks reuse that build and no call rebuilds a dependency another way.
 if [[ ${#selected[@]} -gt 0 ]]; then
     build_args=()
     for b in "${selected[@]}"; do
-        build_args+=(-p "${b##* }" --bench "${b%% *}")
+        build_args+=(--bench "${b%% *}")
     done
-    say "building: cargo ${mode[*]} --no-run --locked ${build_args[*]}"
-    cargo "${mode[@]}" --no-run --locked --quiet "${build_args[@]}"
+    say "building: cargo ${mode[*]} --workspace --no-run --locked ${build_args[*]}"
+    cargo "${mode[@]}" --workspace --no-run --locked --quiet "${build_args[@]}"
 fi
 
 failed=()
 for b in "${selected[@]}"; do
     name="${b%% *}"
-    package="${b##* }"
     log="$out_dir/$name.log"
     say "running $name"
     t0=$(date +%s)
-    if cargo "${mode[@]}" --locked --quiet -p "$package" --bench "$name" -- ${filter:+"$filter"} >"$log" 2>&1; then
+    if cargo "${mode[@]}" --workspace --locked --quiet --bench "$name" -- ${filter:+"$filter"} >"$log" 2>&1; then
         status=ok
     else
         status=FAILED

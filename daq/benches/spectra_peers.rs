@@ -51,7 +51,7 @@ fn main() {
     }
     let quick = peer::quick();
     let reps = peer::repeats();
-    let seconds = if quick { 20 } else { 600 };
+    let seconds = if quick { 10 } else { 600 };
     let n = FS as usize * seconds;
     println!("spectra_peers: {seconds} s × 10 kHz per channel, {reps} repeats per side");
     let mut verdicts = Verdicts::new();
@@ -242,8 +242,8 @@ fn percentile_case(data: &[f64], file: &TempFile, n: usize, reps: usize, verdict
 
 fn lpsd_case(x: &[f64], file: &TempFile, reps: usize, quick: bool, verdicts: &mut Verdicts) {
     let name = "lpsd-1ch";
-    let mut cfg = LpsdConfig::new(FS, if quick { 0.1 } else { 0.01 }, 4000.0);
-    cfg.frequencies = if quick { 100 } else { 300 };
+    let mut cfg = LpsdConfig::new(FS, if quick { 0.2 } else { 0.01 }, 4000.0);
+    cfg.frequencies = if quick { 50 } else { 300 };
     cfg.placement = SegmentPlacement::Spread;
     let the_plan = plan(x.len(), &cfg).expect("plan");
     // The plan for the peer: f, m, L, one row per frequency.
@@ -334,7 +334,7 @@ fn stream_case(
     verdicts: &mut Verdicts,
 ) {
     let name = "welch-stream-8ch";
-    let seconds = if quick { 30 } else { 3600 };
+    let seconds = if quick { 10 } else { 3600 };
     let (channels, n) = (8usize, FS as usize * seconds);
     let file = TempFile::new("stream8.f64");
     write_interleaved(&file.0, channels, n);
