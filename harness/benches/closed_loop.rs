@@ -10,7 +10,7 @@
 //! `BPC_BENCH_QUICK=1` simulates 1 s). It prints one `ROW` line for the table (the format of
 //! `daq/benches/peer/mod.rs`).
 
-#[allow(dead_code)] // the scenarios the tests share; this uses the lockstep loop only
+// The scenarios the tests share (the module allows its unused parts); this uses the lockstep loop.
 #[path = "../tests/bench_scenarios/mod.rs"]
 mod bench_scenarios;
 

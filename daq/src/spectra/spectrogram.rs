@@ -150,18 +150,32 @@ impl Spectrogram {
     /// a bin with no value at all gives NaN.
     pub fn percentile(&self, p: f64) -> Result<Spectrum, SpectraError> {
         check_percentile(p)?;
-        let mut column = Vec::with_capacity(self.value.len());
-        let value = (0..self.frequency_hz.len())
-            .map(|k| {
-                column.clear();
-                column.extend(self.value.iter().map(|seg| seg[k]).filter(|v| !v.is_nan()));
-                if column.is_empty() {
-                    Ok(f64::NAN)
-                } else {
-                    percentile(&mut column, p)
+        // Columns are gathered eight bins at a time: one cache line of each segment per pass
+        // instead of one per bin (the gather, not the selection, dominated on long records).
+        const BLOCK: usize = 8;
+        let bins = self.frequency_hz.len();
+        let mut columns: Vec<Vec<f64>> = (0..BLOCK)
+            .map(|_| Vec::with_capacity(self.value.len()))
+            .collect();
+        let mut value = Vec::with_capacity(bins);
+        for k0 in (0..bins).step_by(BLOCK) {
+            let k1 = (k0 + BLOCK).min(bins);
+            columns.iter_mut().for_each(Vec::clear);
+            for seg in &self.value {
+                for (column, v) in columns.iter_mut().zip(&seg[k0..k1]) {
+                    if !v.is_nan() {
+                        column.push(*v);
+                    }
                 }
-            })
-            .collect::<Result<Vec<_>, _>>()?;
+            }
+            for column in &mut columns[..k1 - k0] {
+                value.push(if column.is_empty() {
+                    f64::NAN
+                } else {
+                    percentile(column, p)?
+                });
+            }
+        }
         Ok(Spectrum {
             frequency_hz: self.frequency_hz.clone(),
             value,
