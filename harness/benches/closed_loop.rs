@@ -3,8 +3,9 @@
 //! the rig the acceptance tests run — against real time (target ≥ 100×).
 //!
 //! Each run closes the loop on the paper's bench for `SECONDS` of simulated time (seed 21) and
-//! checks what a real-time rig must give: the servo locked at the end, no missing sample, no lost
-//! period, and the same quadrant stream (hash) in every repeat.
+//! checks what a real-time rig must give: the servo locked at the end (a quick run of 1 s may still
+//! be engaging, never tripped), no missing sample, no lost period, and the same quadrant stream
+//! (hash) in every repeat.
 //!
 //! Run: `cargo bench -p bpc-harness --bench closed_loop` (or through `ci/bench.sh`;
 //! `BPC_BENCH_QUICK=1` simulates 1 s). It prints one `ROW` line for the table (the format of
@@ -31,6 +32,7 @@ fn main() {
     let mut times = Vec::new();
     let mut hashes = Vec::new();
     let mut problems = Vec::new();
+    let mut last_state = None;
     for r in 0..repeats {
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
@@ -50,9 +52,17 @@ fn main() {
         ));
         times.push(t0.elapsed().as_secs_f64());
         hashes.push(run.hash);
-        if run.state != ServoState::Locked {
+        // A full run must end locked; a quick one (1 s) may still be in its engage ramp, but
+        // must not have tripped.
+        let ok = match run.state {
+            ServoState::Locked => true,
+            ServoState::Engaging => quick,
+            _ => false,
+        };
+        if !ok {
             problems.push(format!("run {r}: servo {:?} at the end", run.state));
         }
+        last_state = Some(run.state);
         if run.stats.missing_samples + run.stats.lost_periods + run.stats.misaligned != 0 {
             problems.push(format!("run {r}: {:?}", run.stats));
         }
@@ -74,7 +84,10 @@ fn main() {
         median / periods as f64 * 1e6
     );
     let agree = if problems.is_empty() {
-        "yes (locked; 0 missing, lost or misaligned; same stream every run)".to_string()
+        format!(
+            "yes (servo {:?} at the end; 0 missing, lost or misaligned; same stream every run)",
+            last_state.unwrap_or(ServoState::Off)
+        )
     } else {
         format!("NO ({})", problems.join("; "))
     };
