@@ -4,6 +4,7 @@
 #
 #   ci/vcan.sh [--allow-no-vcan] [--] [COMMAND...]
 #   ci/vcan.sh --build-only              build the suite, list its binaries
+#   ci/vcan.sh --suite-tests             print the suite's test target names
 #   ci/vcan.sh [--allow-no-vcan] --run-built   run the binaries listed by --build-only
 #
 # Without COMMAND it builds the vcan suite on the host (VCAN_SUITE below) and
@@ -29,26 +30,19 @@
 set -uo pipefail
 
 # ---------------------------------------------------------------------------
-# The vcan suite: one entry per `cargo test` selection whose test binaries are
-# built on the host and run where vcan exists. Add new vcan test targets here.
+# The vcan suite: its test targets, each `test = false` in its crate's
+# Cargo.toml (`cargo test` never runs them); they are built with the whole
+# workspace's feature set, so nothing is compiled twice, and run in this order
+# where vcan exists. Add new vcan test targets here.
 VCAN_SUITE=(
-  "-p bpc-drivers --features vcan --test vcan_smoke"
-  "-p bpc-drivers --features vcan --test can_conformance"
-  "-p bpc-drivers --features vcan --test vcan_drivers"
-  # vcan2's real-sized transmit queue (ENOBUFS back-pressure) and candump logs
-  # written by can-utils.
-  "-p bpc-drivers --features vcan --test vcan_real_bus"
-  "-p bpc-harness --features vcan --test vcan_bench"
-  # `bpc sim serve --realtime` under a bus slower than its stream: the boards'
-  # transmit FIFOs overflow and say so (a few seconds).
-  "-p bpc-harness --features vcan --test vcan_realtime"
-  # `bpc commission` against `bpc sim serve`, two processes over vcan0 (the
-  # short procedure: the UML guest has one CPU).
-  "-p bpc-harness --features vcan --test vcan_commission"
-  # Runs `bpc sim serve` from target/<profile>/bpc, bpc-harness's binary, which
-  # its own build does not produce: it relies on the vcan_bench entry above
-  # (building a crate's test targets builds its binaries too). Keep it after.
-  "-p bpc-daqd --features vcan --test vcan_daqd"
+  vcan_smoke       # bpc-drivers: the kernel's frames, filters, interfaces
+  vcan_conformance # bpc-drivers: the transport conformance checks on kernel SocketCAN
+  vcan_drivers     # bpc-drivers: the drivers against scripted boards
+  vcan_real_bus    # bpc-drivers: vcan2's real transmit queue (ENOBUFS), candump logs by can-utils
+  vcan_bench       # bpc-harness: the virtual bench's devices over vcan0
+  vcan_realtime    # bpc-harness: bpc sim serve --realtime under a bus slower than its stream
+  vcan_commission  # bpc-harness: bpc commission against bpc sim serve, two processes
+  vcan_daqd        # bpc-daqd: the service against bpc sim serve --realtime (runs target/<profile>/bpc)
 )
 # Interfaces made for the suite, and their settings (CAN FD needs mtu 72).
 VCAN_IFACES=(vcan0 vcan1 vcan2)
@@ -175,22 +169,28 @@ cargo_as_caller() {
   fi
 }
 
-# Builds the vcan suite on the host; sets SUITE_BINS to its test executables.
+# Builds the vcan suite on the host; sets SUITE_BINS to its test executables,
+# in VCAN_SUITE's order.
 build_suite() {
-  local entry out
+  local t out args=() bin name
+  for t in "${VCAN_SUITE[@]}"; do args+=(--test "$t"); done
+  say "building: cargo test --workspace --no-run ${args[*]}"
+  out="$(cargo_as_caller test --locked --workspace --no-run "${args[@]}" --message-format=json-render-diagnostics)" ||
+    die "building the vcan suite failed"
+  # Only test executables ("test":true in the profile): an integration test's
+  # build also produces its crate's binaries, which are not tests.
+  out="$(printf '%s\n' "$out" | grep '"reason":"compiler-artifact"' | grep '"profile":{[^}]*"test":true' |
+    grep -o '"executable":"[^"]*"' | sed 's/^"executable":"//; s/"$//')" || true
   SUITE_BINS=()
-  for entry in "${VCAN_SUITE[@]}"; do
-    say "building: cargo test $entry --no-run"
-    # shellcheck disable=SC2086 # entries are word lists by design
-    out="$(cargo_as_caller test --locked $entry --no-run --message-format=json-render-diagnostics)" ||
-      die "building the vcan suite failed: cargo test $entry"
-    # Only test executables ("test":true in the profile): a test target's
-    # build also produces the crate's binaries, which are not tests.
-    out="$(printf '%s\n' "$out" | grep '"reason":"compiler-artifact"' | grep '"profile":{[^}]*"test":true' |
-      grep -o '"executable":"[^"]*"' | sed 's/^"executable":"//; s/"$//')" || true
-    [ -n "$out" ] && mapfile -t -O "${#SUITE_BINS[@]}" SUITE_BINS <<<"$out"
+  for t in "${VCAN_SUITE[@]}"; do
+    while read -r bin; do
+      [ -n "$bin" ] || continue
+      name="$(basename "$bin")"
+      [ "${name%-*}" = "$t" ] && SUITE_BINS+=("$bin")
+    done <<<"$out"
   done
-  [ "${#SUITE_BINS[@]}" -gt 0 ] || die "the vcan suite built no test binaries"
+  [ "${#SUITE_BINS[@]}" -eq "${#VCAN_SUITE[@]}" ] ||
+    die "the vcan suite built ${#SUITE_BINS[@]} of its ${#VCAN_SUITE[@]} test binaries"
 }
 
 # ---------------------------------------------------------------------------
@@ -543,6 +543,7 @@ host_main() {
         return 0
         ;;
       --run-built) run_built=1; shift ;;
+      --suite-tests) printf '%s\n' "${VCAN_SUITE[@]}"; return 0 ;;
       --) shift; break ;;
       -h|--help) sed -n '2,/^# The same file/p' "$SELF"; exit 0 ;;
       *) break ;;

@@ -1,10 +1,7 @@
 //! Transport conformance: the same SocketCAN semantics checks run against the
-//! in-process bus (always) and against kernel SocketCAN (with the `vcan`
-//! feature, on the interface named by `BPC_VCAN_IFACE`, default `vcan0`):
-//!
-//! ```text
-//! cargo test -p bpc-drivers --features vcan --test can_conformance
-//! ```
+//! in-process bus (here, in the host suite) and against kernel SocketCAN
+//! (`vcan_conformance.rs`, which includes this file, in the vcan suite, on the
+//! interface named by `BPC_VCAN_IFACE`, default `vcan0`).
 //!
 //! Absence of a frame is shown without waiting: after the frame that must not
 //! arrive, a sentinel that must arrive is sent, and the next frame received has
@@ -36,7 +33,8 @@ async fn next<B: CanBus>(bus: &mut B, name: &str) -> CanFrame {
     }
 }
 
-async fn conformance(selector: &str) {
+/// Every check, on the bus `selector` names.
+pub async fn conformance(selector: &str) {
     let sel: Selector = selector.parse().unwrap();
     let open = |o: OpenOptions| -> AnyCanBus { sel.open_can(&o).unwrap() };
 
@@ -117,11 +115,4 @@ async fn conformance(selector: &str) {
 #[tokio::test]
 async fn loopback_conforms() {
     conformance("loopback:conformance").await;
-}
-
-#[cfg(feature = "vcan")]
-#[tokio::test]
-async fn socketcan_conforms() {
-    let iface = std::env::var("BPC_VCAN_IFACE").unwrap_or_else(|_| "vcan0".into());
-    conformance(&format!("socketcan:{iface}")).await;
 }

@@ -6,6 +6,11 @@ mod serial_peer;
 
 use std::time::Duration;
 
+/// The deadline of every request over real I/O in these tests (pseudo-terminals,
+/// loopback TCP): generous for a loaded machine, never what a test measures. A
+/// request that runs out fails with the driver's Timeout, which names the command.
+const REAL_IO: Duration = Duration::from_secs(10);
+
 use bpc_drivers::device::{Axis, TipTilt};
 use bpc_drivers::error::{Error, ErrorKind};
 use bpc_drivers::gcs::{GcsConfig, GcsDriver, GcsError, GcsErrorCode};
@@ -550,7 +555,7 @@ mod pty {
             ]),
         );
         let cfg = GcsConfig {
-            request_timeout: Duration::from_secs(10),
+            request_timeout: REAL_IO,
             ..config()
         };
         let boxed: BoxedStream = Box::new(host);
@@ -582,7 +587,7 @@ mod pty {
         let (host, device) = SerialStream::pair().unwrap();
         let peer = spawn_peer(device, vec![Step::Expect(b"HLP?\n"), Step::Close]);
         let cfg = GcsConfig {
-            request_timeout: Duration::from_secs(10),
+            request_timeout: REAL_IO,
             ..config()
         };
         let boxed: BoxedStream = Box::new(host);
@@ -626,10 +631,10 @@ async fn tcp_link_reconnects_after_the_controller_drops_it() {
     let connector = TcpConnector {
         host: "127.0.0.1".into(),
         port,
-        connect_timeout: Duration::from_secs(10),
+        connect_timeout: REAL_IO,
     };
     let cfg = GcsConfig {
-        request_timeout: Duration::from_secs(10),
+        request_timeout: REAL_IO,
         ..config()
     };
     let mut d = GcsDriver::new(connector, cfg).unwrap();

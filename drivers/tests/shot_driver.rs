@@ -6,6 +6,11 @@ mod serial_peer;
 
 use std::time::Duration;
 
+/// The deadline of every request over real I/O in these tests (pseudo-terminals,
+/// loopback TCP): generous for a loaded machine, never what a test measures. A
+/// request that runs out fails with the driver's Timeout, which names the command.
+const REAL_IO: Duration = Duration::from_secs(10);
+
 use bpc_drivers::device::TranslationStage;
 use bpc_drivers::error::{Error, ErrorKind};
 use bpc_drivers::shot::{AxisScale, ShotConfig, ShotDriver, ShotError, ShotModel};
@@ -494,7 +499,7 @@ mod pty {
             ],
         );
         let cfg = ShotConfig {
-            request_timeout: Duration::from_secs(10),
+            request_timeout: REAL_IO,
             ..config()
         };
         let boxed: BoxedStream = Box::new(host);
@@ -523,7 +528,7 @@ mod pty {
             let (mut master, slave) = SerialStream::pair().unwrap();
             let path = slave.name().unwrap();
             let cfg = ShotConfig {
-                request_timeout: Duration::from_secs(10),
+                request_timeout: REAL_IO,
                 ..cfg
             };
             let mut d = ShotDriver::open_serial(path, cfg).unwrap();
@@ -531,9 +536,9 @@ mod pty {
                 let mut got = Vec::new();
                 while !got.ends_with(b"\r\n") {
                     let mut b = [0u8; 16];
-                    let n = tokio::time::timeout(Duration::from_secs(10), master.read(&mut b))
+                    let n = tokio::time::timeout(REAL_IO, master.read(&mut b))
                         .await
-                        .expect("the driver's ?:V within 10 s")
+                        .expect("the driver's ?:V within REAL_IO")
                         .unwrap();
                     got.extend_from_slice(&b[..n]);
                 }

@@ -3,13 +3,11 @@
 //! kernel with vcan; part of the vcan suite:
 //!
 //! ```text
-//! cargo test -p bpc-drivers --features vcan --test vcan_drivers
+//! ci/vcan.sh (or, where vcan exists: cargo test --workspace --test vcan_drivers)
 //! ```
 //!
 //! Real sockets need real time, so these tests do not pause the clock; the
 //! timeouts are generous (1 s) because the suite may run under emulation.
-
-#![cfg(feature = "vcan")]
 
 use std::time::Duration;
 

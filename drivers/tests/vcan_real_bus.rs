@@ -13,13 +13,11 @@
 //! can-utils):
 //!
 //! ```text
-//! cargo test -p bpc-drivers --features vcan --test vcan_real_bus
+//! ci/vcan.sh (or, where vcan exists: cargo test --workspace --test vcan_real_bus)
 //! ```
 //!
 //! Real sockets need real time: the clock is not paused, and every wait has
 //! a deadline whose message says what was missing.
-
-#![cfg(feature = "vcan")]
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};

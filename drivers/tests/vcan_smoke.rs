@@ -8,8 +8,8 @@
 //! not see FD frames, and the two interfaces are separate buses.
 //!
 //! It needs `vcan0` and `vcan1` with `mtu 72`; `ci/vcan.sh` makes them (natively
-//! or inside a User-Mode Linux guest) and runs this binary. Built only with
-//! the `vcan` feature.
+//! or inside a User-Mode Linux guest) and runs this binary: a `test = false`
+//! target, never run by the host suite.
 //!
 //! "Not received" is proven by order, not by waiting: vcan delivers the frames
 //! of one sender in order, so after sending the frame that must be dropped and

@@ -7,14 +7,12 @@
 //! `bpc sim serve` as a second process. Run by `ci/vcan.sh`:
 //!
 //! ```text
-//! cargo test -p bpc-harness --features vcan --test vcan_bench
+//! ci/vcan.sh (or, where vcan exists: cargo test --workspace --test vcan_bench)
 //! ```
 //!
 //! Real sockets need real time, so the clock is not paused; the bench runs in
 //! lockstep (the host's SYNCs pace it), so the data do not depend on timing.
 //! The scenarios share vcan0 and run one after the other in one test.
-
-#![cfg(feature = "vcan")]
 
 mod bench_scenarios;
 

@@ -9,10 +9,8 @@
 //! corrector file's design (20 Hz tilt, 1 Hz shift). Run by `ci/vcan.sh`:
 //!
 //! ```text
-//! cargo test -p bpc-harness --features vcan --test vcan_commission
+//! ci/vcan.sh (or, where vcan exists: cargo test --workspace --test vcan_commission)
 //! ```
-
-#![cfg(feature = "vcan")]
 
 mod bench_scenarios;
 

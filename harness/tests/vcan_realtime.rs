@@ -3,7 +3,7 @@
 //! `BPC_VCAN_IFACE`), the ADC driver in this one. Run by `ci/vcan.sh`:
 //!
 //! ```text
-//! cargo test -p bpc-harness --features vcan --test vcan_realtime
+//! ci/vcan.sh (or, where vcan exists: cargo test --workspace --test vcan_realtime)
 //! ```
 //!
 //! The UML guest's vcan carries some 5 700 CAN FD frames/s (can-utils'
@@ -29,8 +29,6 @@
 //! Where vcan is native and fast enough to carry 10 000 frames/s, nothing
 //! overflows and the same checks hold with no gaps; in the guest
 //! (`bpc_vcan_work=` on the kernel command line) the overflow is required.
-
-#![cfg(feature = "vcan")]
 
 mod bench_scenarios;
 

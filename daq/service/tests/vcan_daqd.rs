@@ -9,7 +9,7 @@
 //!
 //! ```text
 //! cargo build -p bpc-harness --bin bpc
-//! cargo test -p bpc-daqd --features vcan --test vcan_daqd
+//! ci/vcan.sh (or, where vcan exists: cargo test --workspace --test vcan_daqd)
 //! ```
 //!
 //! The `bpc` binary is `bpc-harness`'s, so Cargo does not build it for this
@@ -20,8 +20,6 @@
 //! The rates suit a one-CPU guest whose vcan carries some 5700 CAN FD frames/s:
 //! 1 kHz, 4 samples per frame (250 frames/s per board), servo off (the DAC is
 //! only listened to and polled).
-
-#![cfg(feature = "vcan")]
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
