@@ -76,6 +76,36 @@ fn reference_nf(seed: u64, samples: usize) -> Vec<[i32; 4]> {
         .collect()
 }
 
+/// The paper's bench in timed mode with its boards' FIFOs bounded, as
+/// `bpc sim serve --realtime` runs it.
+fn realtime_bench(seed: u64) -> VirtualBench {
+    let mut bench = VirtualBench::new(
+        &Bench::virgo_lab(),
+        BenchOptions {
+            seed,
+            clock: ClockMode::Timed,
+            ..BenchOptions::default()
+        },
+    )
+    .unwrap();
+    bench.set_realtime_tx(true);
+    bench
+}
+
+/// The NF board streaming at 10 kHz with `spf` samples per frame, read by the real driver.
+async fn streaming_nf(host: LoopbackSocket, spf: u8) -> AdcDriver<LoopbackSocket> {
+    let mut nf = AdcDriver::new(host, NodeId::NF, LinkConfig::default()).unwrap();
+    nf.configure(AdcConfig {
+        rate_hz: 10_000.0,
+        gain: 0,
+        samples_per_frame: spf,
+    })
+    .await
+    .unwrap();
+    nf.start().await.unwrap();
+    nf
+}
+
 struct Outcome {
     blocks: Vec<SampleBlock>,
     overflow_emcy: Vec<u32>,
@@ -88,16 +118,7 @@ struct Outcome {
 /// NF streaming at 10 kHz with `spf` samples per frame through the slow bus,
 /// read for [`STREAM`]; a STATUS request halfway.
 async fn stream_nf(name: &str, seed: u64, spf: u8) -> Outcome {
-    let mut bench = VirtualBench::new(
-        &Bench::virgo_lab(),
-        BenchOptions {
-            seed,
-            clock: ClockMode::Timed,
-            ..BenchOptions::default()
-        },
-    )
-    .unwrap();
-    bench.set_realtime_tx(true);
+    let bench = realtime_bench(seed);
     assert!(bench.tx_bounded());
     let bus = SlowBus {
         inner: LoopbackSocket::open(name, &OpenOptions::fd()),
@@ -112,15 +133,7 @@ async fn stream_nf(name: &str, seed: u64, spf: u8) -> Outcome {
         stop_rx,
     ));
 
-    let mut nf = AdcDriver::new(host, NodeId::NF, LinkConfig::default()).unwrap();
-    nf.configure(AdcConfig {
-        rate_hz: 10_000.0,
-        gain: 0,
-        samples_per_frame: spf,
-    })
-    .await
-    .unwrap();
-    nf.start().await.unwrap();
+    let mut nf = streaming_nf(host, spf).await;
     let t0 = Instant::now();
     let mut blocks = Vec::new();
     let mut status_latency = None;
@@ -299,16 +312,7 @@ async fn a_transmit_queue_that_stays_full_is_the_bus_blocking_and_the_board_repo
     // keeps the refused frame, the NF board's FIFO overflows and says so.
     let seed = 7;
     let name = "rt-fifo-held";
-    let mut bench = VirtualBench::new(
-        &Bench::virgo_lab(),
-        BenchOptions {
-            seed,
-            clock: ClockMode::Timed,
-            ..BenchOptions::default()
-        },
-    )
-    .unwrap();
-    bench.set_realtime_tx(true);
+    let bench = realtime_bench(seed);
     let bus = LoopbackSocket::open(name, &OpenOptions::fd());
     let wire = bus.bus();
     let host = LoopbackSocket::open(name, &OpenOptions::fd());
@@ -320,15 +324,7 @@ async fn a_transmit_queue_that_stays_full_is_the_bus_blocking_and_the_board_repo
         ShellOptions::default(),
         stop_rx,
     ));
-    let mut nf = AdcDriver::new(host, NodeId::NF, LinkConfig::default()).unwrap();
-    nf.configure(AdcConfig {
-        rate_hz: 10_000.0,
-        gain: 0,
-        samples_per_frame: 4,
-    })
-    .await
-    .unwrap();
-    nf.start().await.unwrap();
+    let mut nf = streaming_nf(host, 4).await;
     let mut blocks = vec![nf.next_block().await.unwrap()];
     wire.hold_tx();
     tokio::time::sleep(Duration::from_millis(20)).await;
