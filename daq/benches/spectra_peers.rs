@@ -18,8 +18,8 @@ use std::time::Instant;
 
 use bpc_daq::spectra::lpsd::{LpsdConfig, SegmentPlacement, lpsd, plan};
 use bpc_daq::spectra::rms::cumulative_rms;
-use bpc_daq::spectra::spectrogram::spectrogram;
-use bpc_daq::spectra::{Spectrum, Welch, WelchConfig};
+use bpc_daq::spectra::spectrogram::{PercentileSpectra, percentile_spectra, percentile_spectrum};
+use bpc_daq::spectra::{Welch, WelchConfig};
 use peer::{TempFile, Timings, Verdicts};
 
 const FS: f64 = 10_000.0;
@@ -169,27 +169,27 @@ fn welch_case(
     bpc_t.median_s()
 }
 
-/// The 95 % spectrum and the cumulative RMS of the mean PSD of every channel, from one
-/// spectrogram each (1 s segments, 50 % overlap, Hann).
-fn bpc_percentile_rms(data: &[f64], n: usize) -> Vec<f64> {
+/// The 95 % spectrum and the cumulative RMS of the mean PSD of every channel, from the same
+/// segments (1 s, 50 % overlap, Hann), as the acceptance's detection-band check computes them:
+/// the channels on every core (`percentile_spectra`), or one after another on one thread.
+fn bpc_percentile_rms(data: &[f64], n: usize, parallel: bool) -> Vec<f64> {
+    let cfg = WelchConfig::new(FS, FS as usize);
+    let results: Vec<PercentileSpectra> = if parallel {
+        let jobs: Vec<(&[f64], WelchConfig)> =
+            data.chunks_exact(n).map(|ch| (ch, cfg.clone())).collect();
+        percentile_spectra(&jobs, 95.0)
+            .into_iter()
+            .map(|r| r.expect("percentile"))
+            .collect()
+    } else {
+        data.chunks_exact(n)
+            .map(|ch| percentile_spectrum(ch, cfg.clone(), 95.0).expect("percentile"))
+            .collect()
+    };
     let mut out = Vec::new();
-    for ch in data.chunks_exact(n) {
-        let sg = spectrogram(ch, WelchConfig::new(FS, FS as usize)).expect("spectrogram");
-        let p95 = sg.percentile(95.0).expect("percentile");
-        let count = sg.value.len() as f64;
-        let mut mean = vec![0.0; sg.frequency_hz.len()];
-        for column in &sg.value {
-            for (m, v) in mean.iter_mut().zip(column) {
-                *m += v;
-            }
-        }
-        mean.iter_mut().for_each(|m| *m /= count);
-        let mean = Spectrum {
-            value: mean,
-            ..p95.clone()
-        };
+    for PercentileSpectra { percentile, mean } in results {
         let cum = cumulative_rms(&mean).expect("cumulative RMS");
-        out.extend_from_slice(&p95.value);
+        out.extend_from_slice(&percentile.value);
         out.extend_from_slice(&cum.value);
     }
     out
@@ -197,8 +197,18 @@ fn bpc_percentile_rms(data: &[f64], n: usize) -> Vec<f64> {
 
 fn percentile_case(data: &[f64], file: &TempFile, n: usize, reps: usize, verdicts: &mut Verdicts) {
     let name = "percentile-rms-8ch";
-    let (bpc_t, result) = Timings::measure(reps, || bpc_percentile_rms(data, n));
-    println!("{name}: bpc {}", bpc_t.describe());
+    let (one_t, one_thread) = Timings::measure(reps, || bpc_percentile_rms(data, n, false));
+    let (bpc_t, result) = Timings::measure(reps, || bpc_percentile_rms(data, n, true));
+    let threads = std::thread::available_parallelism().map_or(1, |t| t.get().min(8));
+    println!(
+        "{name}: bpc {} on {threads} threads, {} on one",
+        bpc_t.describe(),
+        one_t.describe()
+    );
+    assert_eq!(
+        result, one_thread,
+        "the channels on {threads} threads give what they give one after another"
+    );
     let args: Vec<String> = [
         "percentile-rms",
         "--input",
@@ -226,9 +236,14 @@ fn percentile_case(data: &[f64], file: &TempFile, n: usize, reps: usize, verdict
                     "95 % spectrum + cumulative RMS, 8 ch × {} s, 1 Hz",
                     n / FS as usize
                 ),
-                &bpc_t.describe(),
                 &format!(
-                    "scipy.signal.spectrogram + numpy.percentile: {}",
+                    "{} ({threads} threads, a channel each); one thread: {} ({:.2}× SciPy)",
+                    bpc_t.describe(),
+                    one_t.describe(),
+                    run.timings.median_s() / one_t.median_s()
+                ),
+                &format!(
+                    "scipy.signal.spectrogram + numpy.percentile (one thread): {}",
                     run.timings.describe()
                 ),
                 &ratio_cell(run.timings.median_s(), bpc_t.median_s(), 5.0),

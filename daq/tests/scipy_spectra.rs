@@ -4,7 +4,7 @@
 mod common;
 
 use bpc_daq::spectra::cross::{CrossWelch, coherence, csd};
-use bpc_daq::spectra::spectrogram::spectrogram;
+use bpc_daq::spectra::spectrogram::{percentile_spectrum, spectrogram};
 use bpc_daq::spectra::{Average, Detrend, Quantity, Scaling, Welch, WelchConfig, Window, welch};
 use common::{REL_TOL, assert_close, assert_close_c, complexes, fixture, floats};
 use serde_json::Value;
@@ -149,14 +149,28 @@ fn spectrogram_and_percentiles_match_scipy_and_numpy() {
     let cfg = config(fs, &case["params"]);
     let sg = spectrogram(&x, cfg).unwrap();
     let shape: Vec<usize> = floats(&case["shape"]).iter().map(|v| *v as usize).collect();
-    assert_eq!(sg.value.len(), shape[1], "segments");
+    assert_eq!(sg.segments(), shape[1], "segments");
     assert_eq!(sg.frequency_hz.len(), shape[0], "bins");
     assert_close("spectrogram t", &sg.time_s, &floats(&case["t"]), REL_TOL);
     let sxx = floats(&case["sxx"]);
-    for (s, col) in sg.value.iter().enumerate() {
+    for s in 0..sg.segments() {
         let want: Vec<f64> = (0..shape[0]).map(|k| sxx[k * shape[1] + s]).collect();
-        assert_close(&format!("spectrogram segment {s}"), col, &want, REL_TOL);
+        assert_close(
+            &format!("spectrogram segment {s}"),
+            &sg.column(s),
+            &want,
+            REL_TOL,
+        );
     }
+    for k in 0..shape[0] {
+        let want = &sxx[k * shape[1]..(k + 1) * shape[1]];
+        assert_close(&format!("spectrogram bin {k}"), sg.bin(k), want, REL_TOL);
+    }
+    let mean_of_sxx: Vec<f64> = sxx
+        .chunks_exact(shape[1])
+        .map(|row| row.iter().sum::<f64>() / row.len() as f64)
+        .collect();
+    assert_close("spectrogram mean", &sg.mean().value, &mean_of_sxx, REL_TOL);
     let pcts = floats(&case["percentiles"]);
     for (p, want) in pcts
         .iter()
@@ -167,6 +181,19 @@ fn spectrogram_and_percentiles_match_scipy_and_numpy() {
             &format!("percentile {p}"),
             &got.value,
             &floats(want),
+            REL_TOL,
+        );
+        let one_pass = percentile_spectrum(&x, config(fs, &case["params"]), *p).unwrap();
+        assert_close(
+            &format!("percentile {p} in one pass"),
+            &one_pass.percentile.value,
+            &floats(want),
+            REL_TOL,
+        );
+        assert_close(
+            &format!("mean beside percentile {p}"),
+            &one_pass.mean.value,
+            &mean_of_sxx,
             REL_TOL,
         );
     }

@@ -219,6 +219,38 @@ proptest! {
     }
 }
 
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// The one-pass percentile keeps only the values its two order statistics can be; whatever
+    /// the percentile, the record length and the rejected segments, it gives exactly what the
+    /// stored spectrogram gives.
+    #[test]
+    fn one_pass_percentile_equals_the_stored_spectrogram(
+        n in 64usize..1500,
+        p in prop_oneof![Just(0.0), Just(50.0), Just(95.0), Just(100.0), 0.0f64..=100.0],
+        glitches in proptest::collection::vec(0usize..1500, 0..4),
+        seed in any::<u64>(),
+    ) {
+        use bpc_daq::spectra::spectrogram::{percentile_spectrum, spectrogram};
+        let mut x = noise(n, seed);
+        for g in glitches.iter().filter(|g| **g < n) {
+            x[*g] = f64::NAN;
+        }
+        let cfg = WelchConfig::new(FS, 32).overlap(16);
+        let sg = spectrogram(&x, cfg.clone()).unwrap();
+        let one = percentile_spectrum(&x, cfg, p).unwrap();
+        let (want_p, want_m) = (sg.percentile(p).unwrap(), sg.mean());
+        for k in 0..want_p.value.len() {
+            prop_assert!(
+                one.percentile.value[k].to_bits() == want_p.value[k].to_bits(),
+                "p {} bin {}: {} against {}", p, k, one.percentile.value[k], want_p.value[k]
+            );
+            prop_assert!(one.mean.value[k].to_bits() == want_m.value[k].to_bits(), "mean bin {}", k);
+        }
+    }
+}
+
 #[test]
 fn a_glitch_costs_only_the_segments_it_touches() {
     use bpc_daq::spectra::spectrogram::SpectrogramStream;
@@ -251,6 +283,23 @@ fn a_glitch_costs_only_the_segments_it_touches() {
     for k in 0..psd.value.len() {
         let want = kept.iter().map(|c| c[k]).sum::<f64>() / kept.len() as f64;
         assert!((psd.value[k] - want).abs() <= 1e-12 * want, "bin {k}");
+    }
+    // The stored spectrogram keeps the two slots as NaN; its mean and percentiles leave them out.
+    let sg =
+        bpc_daq::spectra::spectrogram::spectrogram(&glitched, WelchConfig::new(FS, 100)).unwrap();
+    assert_eq!(sg.segments(), 39);
+    assert!(sg.column(5).iter().chain(&sg.column(6)).all(|v| v.is_nan()));
+    let (mean, median) = (sg.mean(), sg.percentile(50.0).unwrap());
+    for k in 0..psd.value.len() {
+        let want = psd.value[k];
+        assert!(
+            (mean.value[k] - want).abs() <= 1e-12 * want,
+            "mean, bin {k}"
+        );
+        let mut v: Vec<f64> = kept.iter().map(|c| c[k]).collect();
+        v.sort_by(f64::total_cmp);
+        let want = v[v.len() / 2]; // 37 values: the middle one
+        assert_eq!(median.value[k], want, "median, bin {k}");
     }
 }
 
@@ -297,4 +346,25 @@ fn h1_and_coherence_recover_a_known_filter() {
         // that crosses segment boundaries, of order τ/T = (2Q/ω0)/1 s ≈ 0.008.
         assert!(coh.value[i] > 0.99, "coherence {} at {f} Hz", coh.value[i]);
     }
+}
+
+#[test]
+fn channels_on_every_core_give_what_they_give_one_by_one() {
+    use bpc_daq::spectra::spectrogram::{percentile_spectra, percentile_spectrum};
+    let xs: Vec<Vec<f64>> = (0..5).map(|c| noise(3000 + 500 * c, 40 + c as u64)).collect();
+    let short = noise(20, 9);
+    let cfg = WelchConfig::new(FS, 64);
+    let mut jobs: Vec<(&[f64], WelchConfig)> =
+        xs.iter().map(|x| (x.as_slice(), cfg.clone())).collect();
+    jobs.insert(2, (short.as_slice(), cfg.clone()));
+    let got = percentile_spectra(&jobs, 90.0);
+    assert_eq!(got.len(), jobs.len());
+    for ((x, c), r) in jobs.iter().zip(&got) {
+        assert_eq!(r, &percentile_spectrum(x, c.clone(), 90.0));
+    }
+    assert_eq!(
+        got[2],
+        Err(SpectraError::NotEnoughData { have: 20, need: 64 }),
+        "the short channel's error, at its place"
+    );
 }

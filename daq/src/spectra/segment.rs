@@ -192,18 +192,25 @@ impl Periodogram {
     /// `None` if the segment holds a non-finite sample (such segments are skipped and counted by
     /// the estimators, so one glitch does not poison an hour-long average).
     pub(crate) fn transform(&mut self, segment: &[f64]) -> Option<&[Complex64]> {
-        if segment.iter().any(|v| !v.is_finite()) {
-            return None;
-        }
+        let finite = |s: &[f64]| s.iter().all(|v| v.is_finite());
         match self.detrend {
-            // The common case in one pass: (x − mean)·w straight into the FFT's input.
+            // The common case in two passes: the sum (a non-finite sample makes it non-finite, so
+            // only then are the samples checked one by one), then (x − mean)·w straight into the
+            // FFT's input.
             Detrend::Constant => {
-                let mean = segment.iter().sum::<f64>() / segment.len() as f64;
+                let sum = segment.iter().sum::<f64>();
+                if !sum.is_finite() && !finite(segment) {
+                    return None;
+                }
+                let mean = sum / segment.len() as f64;
                 for ((r, x), w) in self.real.iter_mut().zip(segment).zip(&self.window) {
                     *r = (x - mean) * w;
                 }
             }
             _ => {
+                if !finite(segment) {
+                    return None;
+                }
                 self.real.copy_from_slice(segment);
                 self.detrend.apply(&mut self.real);
                 for (r, w) in self.real.iter_mut().zip(&self.window) {

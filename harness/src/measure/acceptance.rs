@@ -44,7 +44,7 @@
 use bpc_daq::requirements::{Dof, RequirementCurve};
 use bpc_daq::spectra::cross::CrossWelch;
 use bpc_daq::spectra::rms::cumulative_rms;
-use bpc_daq::spectra::spectrogram::spectrogram;
+use bpc_daq::spectra::spectrogram::{PercentileSpectra, percentile_spectra};
 use bpc_daq::spectra::units::{Quantity, Units};
 use bpc_daq::spectra::{Detrend, SpectraError, Spectrum, WelchConfig, Window};
 use serde::{Deserialize, Serialize};
@@ -490,17 +490,30 @@ pub fn detection_band_jitter(
     check_lengths("detection-band series", &series)?;
     let mut traces = Vec::new();
     let mut verdicts = Vec::new();
+    let jobs: Vec<(&[f64], WelchConfig)> = Dof::ALL
+        .iter()
+        .map(|dof| {
+            let cfg = WelchConfig::new(sample_rate_hz, segment_len(plan.segment_s, sample_rate_hz))
+                .window(Window::Hann)
+                .signal_unit(rms_unit(*dof));
+            (series[dof.index()], cfg)
+        })
+        .collect();
+    // The four DOFs' spectra on every core.
+    let mut spectra = percentile_spectra(&jobs, plan.percentile).into_iter();
     for dof in Dof::ALL {
         let curve = curves
             .iter()
             .find(|c| c.dof() == dof)
             .ok_or(AcceptanceError::NoCurve(dof))?;
         let what = format!("detection-band jitter {dof}");
-        let cfg = WelchConfig::new(sample_rate_hz, segment_len(plan.segment_s, sample_rate_hz))
-            .window(Window::Hann)
-            .signal_unit(rms_unit(dof));
-        let sg = spectrogram(series[dof.index()], cfg).map_err(spectra_err(&what))?;
-        let pct = sg.percentile(plan.percentile).map_err(spectra_err(&what))?;
+        let PercentileSpectra {
+            percentile: pct,
+            mean,
+        } = spectra
+            .next()
+            .expect("one result per DOF")
+            .map_err(spectra_err(&what))?;
         let (c_lo, c_hi) = curve.frequency_range();
         let low = plan.low_hz.max(c_lo);
         let high = (sample_rate_hz / 2.0).min(c_hi);
@@ -519,13 +532,7 @@ pub fn detection_band_jitter(
             .map(|&fi| curve.value_at(fi).unwrap_or(f64::NAN))
             .collect();
         let ratio: Vec<f64> = asd.iter().zip(&allowed).map(|(a, c)| a / c).collect();
-        // Mean PSD of the same segments, for the cumulative RMS.
-        let mean = Spectrum {
-            value: (0..pct.frequency_hz.len())
-                .map(|k| sg.value.iter().map(|c| c[k]).sum::<f64>() / sg.value.len() as f64)
-                .collect(),
-            ..pct.clone()
-        };
+        // `mean`: the mean PSD of the same segments, for the cumulative RMS.
         let cum = cumulative_rms(&within(&mean, low, high)).map_err(spectra_err(&what))?;
         let limit = |lo: f64, hi: f64| Limit::BelowCurve {
             curve: curve.file().to_string(),
