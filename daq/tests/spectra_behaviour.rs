@@ -351,7 +351,9 @@ fn h1_and_coherence_recover_a_known_filter() {
 #[test]
 fn channels_on_every_core_give_what_they_give_one_by_one() {
     use bpc_daq::spectra::spectrogram::{percentile_spectra, percentile_spectrum};
-    let xs: Vec<Vec<f64>> = (0..5).map(|c| noise(3000 + 500 * c, 40 + c as u64)).collect();
+    let xs: Vec<Vec<f64>> = (0..5)
+        .map(|c| noise(3000 + 500 * c, 40 + c as u64))
+        .collect();
     let short = noise(20, 9);
     let cfg = WelchConfig::new(FS, 64);
     let mut jobs: Vec<(&[f64], WelchConfig)> =

@@ -79,7 +79,7 @@ pub struct Identities {
 pub struct VirtualBenchHandle {
     stop: oneshot::Sender<()>,
     ctl: mpsc::Sender<BenchCommand>,
-    shell: tokio::task::JoinHandle<Result<(VirtualBench, ShellStats), ShellError>>,
+    shell: tokio::task::JoinHandle<Result<(Box<VirtualBench>, ShellStats), ShellError>>,
 }
 
 impl VirtualBenchHandle {
@@ -100,7 +100,7 @@ impl VirtualBenchHandle {
     /// Stop the bench; returns it (its plant holds the truth).
     pub async fn stop(self) -> Option<VirtualBench> {
         let _ = self.stop.send(());
-        self.shell.await.ok()?.ok().map(|(b, _)| b)
+        self.shell.await.ok()?.ok().map(|(b, _)| *b)
     }
 }
 

@@ -52,7 +52,7 @@ struct Rig {
     dac: DacDriver<LoopbackSocket>,
     stage: ShotDriver<OnceConnector>,
     stop: oneshot::Sender<()>,
-    shell: JoinHandle<Result<(VirtualBench, ShellStats), ShellError>>,
+    shell: JoinHandle<Result<(Box<VirtualBench>, ShellStats), ShellError>>,
 }
 
 impl Rig {

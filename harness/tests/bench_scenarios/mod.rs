@@ -135,7 +135,7 @@ pub struct RunningBench {
     stop: oneshot::Sender<()>,
     /// Run-time commands (faults) to the bench.
     pub ctl: tokio::sync::mpsc::Sender<BenchCommand>,
-    shell: tokio::task::JoinHandle<Result<(VirtualBench, ShellStats), ShellError>>,
+    shell: tokio::task::JoinHandle<Result<(Box<VirtualBench>, ShellStats), ShellError>>,
 }
 
 impl RunningBench {

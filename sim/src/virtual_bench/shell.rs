@@ -98,13 +98,17 @@ pub type BenchCommand =
 
 /// Run `bench` on `can` and the serial `streams` until `stop` fires (or its
 /// sender is dropped). Returns the bench and the counters.
+///
+/// The bench comes back boxed: a task's output is part of what every poll of
+/// it returns, and the bench by value (tens of kB) was copied on each of them
+/// (a quarter of a lockstep period's time).
 pub async fn run<B: CanBus>(
     bench: VirtualBench,
     can: B,
     streams: Vec<(SerialPort, BoxedStream)>,
     options: ShellOptions,
     stop: oneshot::Receiver<()>,
-) -> Result<(VirtualBench, ShellStats), ShellError> {
+) -> Result<(Box<VirtualBench>, ShellStats), ShellError> {
     let (_keep, commands) = mpsc::channel(1);
     run_controlled(bench, can, streams, options, stop, commands).await
 }
@@ -118,7 +122,7 @@ pub async fn run_controlled<B: CanBus>(
     options: ShellOptions,
     stop: oneshot::Receiver<()>,
     commands: mpsc::Receiver<BenchCommand>,
-) -> Result<(VirtualBench, ShellStats), ShellError> {
+) -> Result<(Box<VirtualBench>, ShellStats), ShellError> {
     let (status, _) = watch::channel(ShellStats::default());
     run_reporting(bench, can, streams, options, stop, commands, status).await
 }
@@ -134,7 +138,7 @@ pub async fn run_reporting<B: CanBus>(
     mut stop: oneshot::Receiver<()>,
     mut commands: mpsc::Receiver<BenchCommand>,
     status: watch::Sender<ShellStats>,
-) -> Result<(VirtualBench, ShellStats), ShellError> {
+) -> Result<(Box<VirtualBench>, ShellStats), ShellError> {
     let (tx, mut rx) = mpsc::channel::<(SerialPort, Vec<u8>)>(64);
     let mut writers: HashMap<SerialPort, WriteHalf<BoxedStream>> = HashMap::new();
     for (port, stream) in streams {
@@ -261,7 +265,7 @@ pub async fn run_reporting<B: CanBus>(
     }
     let stats = snapshot(&stats, &bench, began);
     status.send_replace(stats);
-    Ok((bench, stats))
+    Ok((Box::new(bench), stats))
 }
 
 /// The counters with the bench's transmit counts filled in.
