@@ -8,7 +8,8 @@ what the `mcap` package does, writing them with zstd chunks of --chunk-bytes, on
 and four channels, as its documentation shows. After timing, it reads its own file and bpc's
 back with the official reader and compares the raw messages (topic, log time, bytes). On stdout:
 one JSON object (times, peak RSS, versions); in --out: [1 if the files hold the same messages
-else 0, messages compared] as little-endian f64.
+else 0, messages compared, the size of its file in bytes] as little-endian f64. The writer
+compresses with `zstandard.compress` at its default level (3); its API has no level.
 """
 
 import argparse
@@ -87,12 +88,13 @@ def main():
             t0 = time.perf_counter()
             write(path, messages, schema, topics, args.chunk_bytes)
             times.append(time.perf_counter() - t0)
+        size = os.path.getsize(path)
         ours = raw_messages(path, topics)
         theirs = raw_messages(args.compare, topics)
     finally:
         os.remove(path)
     same = ours == theirs and len(ours) == len(messages)
-    np.array([1.0 if same else 0.0, float(len(theirs))], dtype="<f8").tofile(args.out)
+    np.array([1.0 if same else 0.0, float(len(theirs)), float(size)], dtype="<f8").tofile(args.out)
     versions = {"python": sys.version.split()[0], "mcap": version("mcap"), "zstandard": version("zstandard")}
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     print(json.dumps({"times_s": times, "peak_rss_kib": peak_kib, "versions": versions}))

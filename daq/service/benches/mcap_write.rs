@@ -11,7 +11,9 @@
 //!
 //! Run through `ci/bench.sh`, or
 //! `BPC_BENCH_PYTHON=target/venv-bench/bin/python cargo bench -p bpc-daqd --bench mcap_write`;
-//! `BPC_BENCH_QUICK=1` writes 5 s instead of 60 s.
+//! `BPC_BENCH_QUICK=1` writes 5 s instead of 60 s; `BPC_BENCH_ZSTD_LEVEL` sets bpc's zstd level
+//! (default: the recorder's, [`DEFAULT_ZSTD_LEVEL`]) to compare levels. The row gives both files'
+//! sizes and both levels (the Python writer always uses zstandard's default, 3).
 
 #[path = "../../benches/peer/mod.rs"]
 mod peer;
@@ -21,7 +23,7 @@ use std::time::Duration;
 
 use bpc_daqd::recorder::schema::{encode_raw, raw_schema_data, raw_topic};
 use bpc_daqd::recorder::writer::FileInfo;
-use bpc_daqd::recorder::{Item, McapFile, RecorderConfig, RecordingContext};
+use bpc_daqd::recorder::{DEFAULT_ZSTD_LEVEL, McapFile, RecorderConfig, RecordingContext};
 use bpc_daqd::stream::{RawBlock, Source};
 use peer::{TempFile, Timings, Verdicts};
 
@@ -82,10 +84,15 @@ fn main() {
 
 fn case(seconds: u64, block_len: u64, reps: usize, verdicts: &mut Verdicts) {
     let blocks = blocks(seconds, block_len);
+    let zstd_level = std::env::var("BPC_BENCH_ZSTD_LEVEL")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(DEFAULT_ZSTD_LEVEL);
     let config = RecorderConfig {
         chunk_bytes: 1 << 20,
         flush_interval: Duration::from_secs(1),
         host: "bench".into(),
+        zstd_level,
         ..RecorderConfig::default()
     };
     let info = FileInfo {
@@ -106,7 +113,7 @@ fn case(seconds: u64, block_len: u64, reps: usize, verdicts: &mut Verdicts) {
         )
         .expect("mcap");
         for block in &blocks {
-            mcap.write(&Item::Raw(block.clone())).expect("write");
+            mcap.write_raw(block).expect("write");
         }
         mcap.finish().expect("finish").1
     });
@@ -160,6 +167,7 @@ fn case(seconds: u64, block_len: u64, reps: usize, verdicts: &mut Verdicts) {
             peer::versions(&run);
             let same = run.result.first() == Some(&1.0);
             let compared = run.result.get(1).copied().unwrap_or(0.0);
+            let peer_size = run.result.get(2).copied().unwrap_or(f64::NAN);
             let agree = if same && compared as usize == blocks.len() {
                 format!(
                     "yes (the same {} messages, read back by the official reader)",
@@ -176,13 +184,15 @@ fn case(seconds: u64, block_len: u64, reps: usize, verdicts: &mut Verdicts) {
                     "MCAP write of raw blocks, 16 ch × 10 kHz, {seconds} s, {block_len}-sample blocks"
                 ),
                 &format!(
-                    "{} = {core_pct:.3} % of one core at 10 kHz (target ≤ 1 %: {})",
+                    "{} = {core_pct:.3} % of one core at 10 kHz (target ≤ 1 %: {}); zstd level {zstd_level}, {:.1} MB",
                     bpc_t.describe(),
-                    if core_pct <= 1.0 { "met" } else { "MISSED" }
+                    if core_pct <= 1.0 { "met" } else { "MISSED" },
+                    size as f64 / 1e6,
                 ),
                 &format!(
-                    "Python mcap writer, messages pre-encoded: {}",
-                    run.timings.describe()
+                    "Python mcap writer, messages pre-encoded: {}; zstd level 3, {:.1} MB",
+                    run.timings.describe(),
+                    peer_size / 1e6,
                 ),
                 &format!(
                     "{ratio:.2}× (target ≥ 5×: {})",

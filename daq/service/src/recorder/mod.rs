@@ -28,6 +28,9 @@ pub use scan::{
 };
 pub use writer::{DiskSink, Engine, FileSink, Item, McapFile, WriteSeek};
 
+/// The chunks' zstd level unless configured (see [`RecorderConfig::zstd_level`]).
+pub const DEFAULT_ZSTD_LEVEL: u32 = 1;
+
 /// How the recorder writes files.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecorderConfig {
@@ -46,6 +49,9 @@ pub struct RecorderConfig {
     pub flush_interval: Duration,
     /// Items the queue to the writer thread holds; beyond it items are dropped and counted.
     pub queue_capacity: usize,
+    /// zstd level of the chunks (1 = fastest; 0 = zstd's default, 3). See
+    /// `daq/RECORDING.md` for the measured sizes and times.
+    pub zstd_level: u32,
     /// Host name written into every file's `bpc` metadata record.
     pub host: String,
 }
@@ -60,6 +66,7 @@ impl Default for RecorderConfig {
             chunk_bytes: 1 << 20,
             flush_interval: Duration::from_secs(1),
             queue_capacity: 4096,
+            zstd_level: DEFAULT_ZSTD_LEVEL,
             host: local_host_name(),
         }
     }
@@ -174,25 +181,28 @@ impl Shared {
             }
             q.items += 1;
         }
+        // The writer waits only on an empty queue (it looks under the lock):
+        // waking it for every item would be a futex call per item for nothing.
+        let was_empty = q.commands.is_empty();
         q.commands.push_back((Instant::now(), command));
         drop(q);
-        self.ready.notify_one();
+        if was_empty {
+            self.ready.notify_one();
+        }
     }
 
-    fn pop(&self) -> Command {
+    /// Waits for commands, then moves every queued one into `into` (empty on
+    /// entry), in order: the writer takes the lock once per batch, not per item.
+    fn pop_all(&self, into: &mut VecDeque<(Instant, Command)>) {
         let mut q = lock(&self.queue);
-        loop {
-            if let Some((_, command)) = q.commands.pop_front() {
-                if matches!(command, Command::Item(_)) {
-                    q.items -= 1;
-                }
-                return command;
-            }
+        while q.commands.is_empty() {
             q = self
                 .ready
                 .wait(q)
                 .unwrap_or_else(|poisoned| poisoned.into_inner());
         }
+        std::mem::swap(&mut q.commands, into);
+        q.items = 0;
     }
 }
 
@@ -250,18 +260,23 @@ impl Recorder {
         let thread = std::thread::Builder::new()
             .name("bpc-recorder".into())
             .spawn(move || {
+                let mut batch = VecDeque::new();
                 loop {
-                    let command = thread_shared.pop();
-                    match command {
-                        Command::Item(item) => engine.item(&item),
-                        Command::Start => engine.start(),
-                        Command::Stop => engine.stop(),
-                        Command::Shutdown => {
-                            let files = engine.finish();
-                            *lock(&thread_shared.writer) = engine.stats().clone();
-                            return files;
+                    thread_shared.pop_all(&mut batch);
+                    for (_, command) in batch.drain(..) {
+                        match command {
+                            Command::Item(item) => engine.item(&item),
+                            Command::Start => engine.start(),
+                            Command::Stop => engine.stop(),
+                            Command::Shutdown => {
+                                let files = engine.finish();
+                                *lock(&thread_shared.writer) = engine.stats().clone();
+                                return files;
+                            }
                         }
                     }
+                    // The counters once per batch (they hold strings: a clone per item cost
+                    // an allocation each).
                     *lock(&thread_shared.writer) = engine.stats().clone();
                 }
             })

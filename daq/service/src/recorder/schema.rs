@@ -196,7 +196,101 @@ pub fn raw_schema_data() -> Vec<u8> {
 
 /// A block as the bytes of one `/bpc/raw/<source>` message.
 pub fn encode_raw(block: &RawBlock) -> Vec<u8> {
-    RawBlockProto::from_block(block).encode_to_vec()
+    let mut out = Vec::new();
+    encode_raw_into(block, &mut out);
+    out
+}
+
+/// A block as the bytes of one `/bpc/raw/<source>` message, written into
+/// `out` (cleared first, its capacity reused).
+///
+/// The protobuf wire format written by hand, byte for byte what prost writes
+/// for [`RawBlockProto::from_block`] (fields in number order, proto3 defaults
+/// left out, the samples packed), without building the struct: no `String`
+/// per channel name and no sample copy per block. A test compares the two on
+/// varied blocks.
+pub fn encode_raw_into(block: &RawBlock, out: &mut Vec<u8>) {
+    out.clear();
+    let samples = block.samples.as_flattened();
+    let packed_len: usize = samples.iter().map(|&v| varint_len(zigzag(v).into())).sum();
+    out.reserve(96 + packed_len);
+    let source = block.source.name().as_bytes();
+    if !source.is_empty() {
+        put_bytes(out, 1, source);
+    }
+    for (field, value) in [
+        (2, block.sequence),
+        (3, block.first_index),
+        (4, block.first_time_ns),
+        (5, block.period_ns),
+        (6, block.index_stride),
+        (7, block.gap_before),
+        (8, u64::from(block.flags)),
+    ] {
+        if value != 0 {
+            out.push(field << 3);
+            put_varint(out, value);
+        }
+    }
+    if block.volts_per_count != 0.0 {
+        out.push(9 << 3 | 1);
+        out.extend_from_slice(&block.volts_per_count.to_le_bytes());
+    }
+    for name in block.source.channel_names() {
+        put_bytes(out, 10, name.as_bytes());
+    }
+    out.push(11 << 3);
+    put_varint(out, u64::from(CHANNELS_PER_SAMPLE));
+    if !samples.is_empty() {
+        out.push(12 << 3 | 2);
+        put_varint(out, packed_len as u64);
+        put_zigzag_varints(out, samples, packed_len);
+    }
+}
+
+/// sint32's ZigZag mapping (`0, -1, 1, -2, ...` → `0, 1, 2, 3, ...`).
+fn zigzag(v: i32) -> u32 {
+    ((v << 1) ^ (v >> 31)) as u32
+}
+
+/// Bytes of `v` as a varint.
+fn varint_len(v: u64) -> usize {
+    // 1 byte per 7 bits, at least one.
+    ((64 - (v | 1).leading_zeros() as usize) + 6) / 7
+}
+
+fn put_varint(out: &mut Vec<u8>, mut v: u64) {
+    while v >= 0x80 {
+        out.push(v as u8 | 0x80);
+        v >>= 7;
+    }
+    out.push(v as u8);
+}
+
+/// A length-delimited field (`field` < 16: a one-byte key).
+fn put_bytes(out: &mut Vec<u8>, field: u8, bytes: &[u8]) {
+    out.push(field << 3 | 2);
+    put_varint(out, bytes.len() as u64);
+    out.extend_from_slice(bytes);
+}
+
+/// The packed samples, `len` bytes in all, written into the spare capacity by index.
+fn put_zigzag_varints(out: &mut Vec<u8>, samples: &[i32], len: usize) {
+    let start = out.len();
+    out.resize(start + len, 0);
+    let buf = &mut out[start..];
+    let mut at = 0;
+    for &s in samples {
+        let mut v = zigzag(s);
+        while v >= 0x80 {
+            buf[at] = v as u8 | 0x80;
+            v >>= 7;
+            at += 1;
+        }
+        buf[at] = v as u8;
+        at += 1;
+    }
+    debug_assert_eq!(at, len);
 }
 
 fn nullable(ty: &str, description: &str) -> serde_json::Value {
@@ -427,6 +521,93 @@ mod tests {
         // The descriptor also round-trips through its own encoding.
         let decoded = FileDescriptorSet::decode(raw_schema_data().as_slice()).unwrap();
         assert_eq!(decoded, set);
+    }
+
+    /// The hand-written encoder against prost's, on blocks with every field at
+    /// zero, at its extremes and in between, every source, and no samples.
+    #[test]
+    fn hand_encoding_is_prost_byte_for_byte() {
+        let mut state = 0x2545_F491_4F6C_DD1D_u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let extremes_u64 = [
+            0,
+            1,
+            127,
+            128,
+            16_383,
+            16_384,
+            u64::from(u32::MAX),
+            u64::MAX,
+        ];
+        let extremes_i32 = [0, 1, -1, 63, -64, 64, -65, 8191, -8192, i32::MAX, i32::MIN];
+        let vpc = [
+            0.0,
+            -0.0,
+            1.25e-6,
+            -3.5,
+            f64::MAX,
+            f64::MIN_POSITIVE,
+            f64::INFINITY,
+        ];
+        let mut buf = Vec::new();
+        let mut cases = 0;
+        for case in 0..400 {
+            let pick = |n: u64, i: usize| extremes_u64[(n as usize + i) % extremes_u64.len()];
+            let r = next();
+            let len = match case % 5 {
+                0 => 0,
+                1 => 1,
+                _ => (r % 130) as usize,
+            };
+            let samples = (0..len)
+                .map(|_| {
+                    std::array::from_fn(|_| {
+                        let r = next();
+                        if r % 3 == 0 {
+                            extremes_i32[(r >> 8) as usize % extremes_i32.len()]
+                        } else {
+                            (r >> 16) as i32 >> (r % 31)
+                        }
+                    })
+                })
+                .collect();
+            let random = case % 2 == 1;
+            let mut value = |i: usize| {
+                if random {
+                    next() >> (next() % 64)
+                } else {
+                    pick(r, i)
+                }
+            };
+            let b = RawBlock {
+                source: Source::ALL[case % 4],
+                sequence: value(0),
+                first_index: value(1),
+                first_time_ns: value(2),
+                period_ns: value(3),
+                index_stride: value(4),
+                gap_before: value(5),
+                flags: value(6) as u16,
+                volts_per_count: vpc[case % vpc.len()],
+                samples,
+            };
+            encode_raw_into(&b, &mut buf);
+            assert_eq!(buf, RawBlockProto::from_block(&b).encode_to_vec(), "{b:?}");
+            assert_eq!(encode_raw(&b), buf);
+            cases += 1;
+        }
+        assert_eq!(cases, 400);
+        // NaN is not zero: written, as prost writes it.
+        let mut b = block();
+        b.volts_per_count = f64::NAN;
+        b.samples.clear();
+        encode_raw_into(&b, &mut buf);
+        assert_eq!(buf, RawBlockProto::from_block(&b).encode_to_vec());
     }
 
     #[test]

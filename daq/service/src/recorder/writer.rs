@@ -98,6 +98,8 @@ pub struct McapFile<W: Write + Seek> {
     chunk_bytes: u64,
     flush_interval_ns: u64,
     messages: u64,
+    /// The message being encoded (reused: no allocation per message).
+    buf: Vec<u8>,
 }
 
 /// Per-message overhead counted towards a chunk's size (record header + message header).
@@ -121,6 +123,7 @@ impl<W: Write + Seek> McapFile<W> {
         };
         let mut writer = WriteOptions::new()
             .compression(Some(Compression::Zstd))
+            .compression_level(config.zstd_level)
             .profile("")
             .library(format!(
                 "bpc-daqd/{} {}",
@@ -218,6 +221,7 @@ impl<W: Write + Seek> McapFile<W> {
             chunk_bytes: config.chunk_bytes,
             flush_interval_ns: duration_ns(config.flush_interval),
             messages: 0,
+            buf: Vec::new(),
         })
     }
 
@@ -225,21 +229,28 @@ impl<W: Write + Seek> McapFile<W> {
     /// reaches `chunk_bytes` or when `flush_interval` of data time passed since
     /// the last flush.
     pub fn write(&mut self, item: &Item) -> Result<(), McapError> {
-        let (channel_id, data) = match item {
-            Item::Raw(block) => (
-                self.raw_channels[block.source.index()],
-                schema::encode_raw(block),
-            ),
-            Item::Decimated(row) => (
-                self.decimated_channel,
-                schema::encode_decimated(row).map_err(json_error)?,
-            ),
-            Item::Event(event) => (
-                self.events_channel,
-                schema::encode_event(event).map_err(json_error)?,
-            ),
+        let channel_id = match item {
+            Item::Raw(block) => return self.write_raw(block),
+            Item::Decimated(row) => {
+                self.buf = schema::encode_decimated(row).map_err(json_error)?;
+                self.decimated_channel
+            }
+            Item::Event(event) => {
+                self.buf = schema::encode_event(event).map_err(json_error)?;
+                self.events_channel
+            }
         };
-        let time = item.time_ns();
+        self.write_buf(channel_id, item.time_ns())
+    }
+
+    /// Writes one raw block (as [`McapFile::write`] of an [`Item::Raw`], without the item).
+    pub fn write_raw(&mut self, block: &RawBlock) -> Result<(), McapError> {
+        schema::encode_raw_into(block, &mut self.buf);
+        self.write_buf(self.raw_channels[block.source.index()], block.first_time_ns)
+    }
+
+    /// Writes the message in `self.buf` to `channel_id` at `time`.
+    fn write_buf(&mut self, channel_id: u16, time: u64) -> Result<(), McapError> {
         let sequence = self.sequences.entry(channel_id).or_insert(0);
         let header = MessageHeader {
             channel_id,
@@ -248,9 +259,9 @@ impl<W: Write + Seek> McapFile<W> {
             publish_time: time,
         };
         *sequence = sequence.wrapping_add(1);
-        self.writer.write_to_known_channel(&header, &data)?;
+        self.writer.write_to_known_channel(&header, &self.buf)?;
         self.messages += 1;
-        self.open_chunk_bytes += data.len() as u64 + MESSAGE_OVERHEAD;
+        self.open_chunk_bytes += self.buf.len() as u64 + MESSAGE_OVERHEAD;
         if self.open_chunk_bytes >= self.chunk_bytes
             || time.saturating_sub(self.last_flush_ns) >= self.flush_interval_ns
         {
