@@ -154,7 +154,14 @@ struct Queue {
     commands: VecDeque<(Instant, Command)>,
     /// Items (not control commands) waiting; control commands are never dropped.
     items: usize,
+    /// Control commands waiting (the writer takes them at once).
+    control: usize,
 }
+
+/// How long the writer lets items gather after the first one arrives before
+/// it takes them (unless a control command comes, or the queue is half full):
+/// it wakes at most about this often, not once per item.
+pub const WRITER_GATHER: Duration = Duration::from_millis(10);
 
 struct Shared {
     queue: Mutex<Queue>,
@@ -173,7 +180,10 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 impl Shared {
     fn push(&self, command: Command) {
         let mut q = lock(&self.queue);
-        if matches!(command, Command::Item(_)) {
+        let control = !matches!(command, Command::Item(_));
+        if control {
+            q.control += 1;
+        } else {
             if q.items >= self.capacity {
                 drop(q);
                 self.dropped.fetch_add(1, Ordering::Relaxed);
@@ -181,18 +191,26 @@ impl Shared {
             }
             q.items += 1;
         }
-        // The writer waits only on an empty queue (it looks under the lock):
-        // waking it for every item would be a futex call per item for nothing.
-        let was_empty = q.commands.is_empty();
+        // The writer sleeps on an empty queue, and lets items gather for
+        // `WRITER_GATHER` after the first: wake it for the first item, a control
+        // command, or a half-full queue; not for every item.
+        let wake = q.commands.is_empty() || control || q.items == self.capacity.div_ceil(2);
         q.commands.push_back((Instant::now(), command));
         drop(q);
-        if was_empty {
+        if wake {
             self.ready.notify_one();
         }
     }
 
-    /// Waits for commands, then moves every queued one into `into` (empty on
-    /// entry), in order: the writer takes the lock once per batch, not per item.
+    /// Whether the writer should take the queue now.
+    fn urgent(&self, q: &Queue) -> bool {
+        q.control > 0 || q.items >= self.capacity.div_ceil(2)
+    }
+
+    /// Waits for commands, lets items gather for [`WRITER_GATHER`] after the
+    /// first (less when a control command comes or the queue is half full),
+    /// then moves every queued one into `into` (empty on entry), in order: the
+    /// writer wakes and takes the lock once per batch, not per item.
     fn pop_all(&self, into: &mut VecDeque<(Instant, Command)>) {
         let mut q = lock(&self.queue);
         while q.commands.is_empty() {
@@ -201,8 +219,21 @@ impl Shared {
                 .wait(q)
                 .unwrap_or_else(|poisoned| poisoned.into_inner());
         }
+        let until = Instant::now() + WRITER_GATHER;
+        while !self.urgent(&q) {
+            let now = Instant::now();
+            if now >= until {
+                break;
+            }
+            q = self
+                .ready
+                .wait_timeout(q, until - now)
+                .unwrap_or_else(|poisoned| poisoned.into_inner())
+                .0;
+        }
         std::mem::swap(&mut q.commands, into);
         q.items = 0;
+        q.control = 0;
     }
 }
 
