@@ -6,8 +6,9 @@
 //! Agreement: the peer reads both files back with the official reader and checks that they hold
 //! the same messages (topic, log time, bytes) in the same order. The CPU figure is the time to
 //! write one second of data, as a share of one core at 10 kHz (target ≤ 1 %). Two block sizes:
-//! 10 ms blocks (100 samples), and 4 samples, one block per CAN FD frame, as the service records
-//! today (the difference is the per-message cost of the recorder).
+//! 10 ms blocks (100 samples), as the service records them (`bpc_daqd::acquire::RAW_BLOCK_NS`),
+//! and 4 samples, one block per CAN FD frame, as it recorded them before it gathered them (the
+//! difference is the per-message cost of the recorder).
 //!
 //! Run through `ci/bench.sh`, or
 //! `BPC_BENCH_PYTHON=target/venv-bench/bin/python cargo bench -p bpc-daqd --bench mcap_write`;
@@ -74,8 +75,8 @@ fn main() {
     let reps = peer::repeats();
     let seconds = if quick { 5 } else { 60 };
     let mut verdicts = Verdicts::new();
-    // 10 ms blocks (100 samples), and the service's own size today: one block per CAN FD frame
-    // (4 samples), as `daq/SOAK.md`'s recording holds them.
+    // 10 ms blocks (100 samples), the service's size, and one block per CAN FD frame (4 samples),
+    // its size before it gathered the frames' blocks.
     for block_len in [100, 4] {
         case(seconds, block_len, reps, &mut verdicts);
     }

@@ -406,6 +406,8 @@ pub async fn start(
         let mut tick = tokio::time::interval(interval);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let publish = |core: &mut Core| {
+            // The raw blocks being gathered go to the recorder at least once a tick.
+            core.flush_raw();
             let snap = core.snapshot();
             core_shared.metrics.update(&snap);
             if let Ok(mut s) = core_shared.snapshot.lock() {

@@ -2,7 +2,15 @@
 //! failure report the board down and retry with backoff. The tasks only talk
 //! to the drivers and send what they get to the core as [`Input`]s; they never
 //! block on anything downstream but the core's bounded channel.
+//!
+//! An ADC task hands the core every block its driver completes without
+//! waiting, as one [`Input::Blocks`] per wake-up (at most
+//! [`MAX_BLOCKS_PER_INPUT`]): the blocks that arrived together go on together,
+//! so nothing waits longer than it did, and the core is woken once for them.
 
+use std::future::Future;
+use std::pin::Pin;
+use std::task::{Context, Poll, Waker};
 use std::time::Duration;
 
 use bpc_drivers::adc::codec::AdcMode;
@@ -24,16 +32,15 @@ use crate::stream::Source;
 /// What a device task tells the core.
 #[derive(Debug, Clone)]
 pub enum Input {
-    /// Samples of an ADC board.
-    Block {
+    /// Samples of an ADC board: the blocks its driver had ready, in order.
+    Blocks {
         /// Which board.
         source: Source,
-        /// The samples (gaps reported in `gap_before`).
-        block: SampleBlock,
-        /// The driver's counters after this block.
+        /// The blocks (gaps reported in `gap_before`), each with the samples the
+        /// board reported dropped (OVERFLOW emergencies) since the block before.
+        blocks: Vec<(SampleBlock, u64)>,
+        /// The driver's counters after the last block.
         stats: LinkStats,
-        /// Samples the board reported dropped (OVERFLOW emergencies) since the last block.
-        overflow_samples: u64,
     },
     /// A DAC readback frame.
     Readback {
@@ -85,6 +92,36 @@ pub struct DacPlan {
     pub poll_interval: Duration,
     /// The board's watchdog while the servo writes setpoints.
     pub watchdog: Watchdog,
+}
+
+/// Most blocks one [`Input::Blocks`] carries (a driver that always has one
+/// more ready still hands them over, and sees `stop`, this often).
+pub const MAX_BLOCKS_PER_INPUT: usize = 64;
+
+/// Polls `f` once without a waker: `Ready` if it completes without waiting.
+/// The future is kept by the caller and awaited later if `Pending`, so no
+/// half-done read is cancelled.
+fn poll_now<F: Future>(f: Pin<&mut F>) -> Poll<F::Output> {
+    f.poll(&mut Context::from_waker(Waker::noop()))
+}
+
+/// Sends the gathered blocks to the core; false when the core is gone.
+async fn hand_over(
+    tx: &mpsc::Sender<Input>,
+    source: Source,
+    blocks: &mut Vec<(SampleBlock, u64)>,
+    stats: &LinkStats,
+) -> bool {
+    if blocks.is_empty() {
+        return true;
+    }
+    tx.send(Input::Blocks {
+        source,
+        blocks: std::mem::take(blocks),
+        stats: *stats,
+    })
+    .await
+    .is_ok()
 }
 
 fn link(config: &AcquisitionConfig) -> LinkConfig {
@@ -280,11 +317,35 @@ pub async fn run_adc(
             }
         }
         let mut up = true;
+        let mut batch: Vec<(SampleBlock, u64)> = Vec::new();
+        let mut stats = drv.stats();
         loop {
-            let block = tokio::select! {
-                biased;
-                _ = stop.wait_for(|s| *s) => None,
-                b = drv.next_block() => Some(b),
+            let block = {
+                let next = drv.next_block();
+                tokio::pin!(next);
+                let ready = if batch.is_empty() || batch.len() >= MAX_BLOCKS_PER_INPUT {
+                    None
+                } else {
+                    match poll_now(next.as_mut()) {
+                        Poll::Ready(b) => Some(Some(b)),
+                        Poll::Pending => None,
+                    }
+                };
+                match ready {
+                    Some(b) => b,
+                    None => {
+                        // Nothing more without waiting: what arrived goes on now,
+                        // while the read in progress is kept.
+                        if !hand_over(&tx, source, &mut batch, &stats).await {
+                            return;
+                        }
+                        tokio::select! {
+                            biased;
+                            _ = stop.wait_for(|s| *s) => None,
+                            b = &mut next => Some(b),
+                        }
+                    }
+                }
             };
             let Some(block) = block else {
                 let _ = drv.stop().await;
@@ -305,31 +366,27 @@ pub async fn run_adc(
                         .filter(|e| e.code == emcy::OVERFLOW)
                         .map(|e| u64::from(e.info))
                         .sum();
-                    let stats = drv.stats();
-                    if tx
-                        .send(Input::Block {
-                            source,
-                            block,
-                            stats,
-                            overflow_samples,
-                        })
-                        .await
-                        .is_err()
-                    {
-                        return;
-                    }
-                }
-                // Heartbeats stopped: the driver resumes by itself when they
-                // come back (and restarts a reset board's stream).
-                Err(e) if e.kind() == ErrorKind::Disconnected => {
-                    if up {
-                        up = false;
-                        if !say(&tx, source, false, format!("down: {e}"), Some(drv.stats())).await {
-                            return;
-                        }
-                    }
+                    stats = drv.stats();
+                    batch.push((block, overflow_samples));
                 }
                 Err(e) => {
+                    // What came before the error goes first.
+                    if !hand_over(&tx, source, &mut batch, &stats).await {
+                        return;
+                    }
+                    // Heartbeats stopped: the driver resumes by itself when they
+                    // come back (and restarts a reset board's stream).
+                    if e.kind() == ErrorKind::Disconnected {
+                        if up {
+                            up = false;
+                            if !say(&tx, source, false, format!("down: {e}"), Some(drv.stats()))
+                                .await
+                            {
+                                return;
+                            }
+                        }
+                        continue;
+                    }
                     if down_then_wait(
                         &tx,
                         source,

@@ -1,7 +1,13 @@
 //! Acquisition: the device tasks ([`devices`]) feed one core, which builds the
 //! time-aligned stream ([`align`]), runs the servo when enabled, hands raw
-//! blocks, decimated rows and events to the recorder, and keeps the status
-//! the metrics and `/status` show.
+//! blocks (gathered to 10 ms per board, [`gather`]), decimated rows and events
+//! to the recorder, and keeps the status the metrics and `/status` show.
+//!
+//! An input carries every block a device task found ready in one wake-up. The
+//! core takes them one by one, as they would have come singly: each goes
+//! through the aligner, the servo steps on each completed row and one setpoint
+//! goes out per block; the monitor gets the input's rows in one push (split
+//! where the loop state changes, so every row is judged under its state).
 //!
 //! [`Core`] is sans-IO apart from the recorder's non-blocking queue and the
 //! setpoint channel's `try_send`: inputs and `now` in, outputs out, so it is
@@ -12,6 +18,7 @@
 
 pub mod align;
 pub mod devices;
+pub mod gather;
 
 use std::sync::Arc;
 
@@ -27,6 +34,8 @@ use crate::status::{DeviceStatus, LoopStatus, PiezoStatus, Snapshot};
 use crate::stream::{Event, Level, LoopState, RawBlock, Source};
 use align::{AlignedSample, Aligner, TimeBase};
 use devices::{Input, Setpoint};
+pub use gather::RAW_BLOCK_NS;
+use gather::RawGatherer;
 
 /// Wall-clock time, ns since the Unix epoch (injected so tests fix it).
 pub type Clock = Arc<dyn Fn() -> u64 + Send + Sync>;
@@ -108,6 +117,10 @@ pub struct Core {
     last_dac_index: Option<u64>,
     rows: Vec<AlignedSample>,
     samples: Vec<MonitorSample>,
+    /// The ADC boards' raw blocks being gathered to [`RAW_BLOCK_NS`].
+    raw: RawGatherer,
+    /// Blocks out of `raw`, to be numbered and recorded (reused).
+    raw_out: Vec<RawBlock>,
 }
 
 impl std::fmt::Debug for Core {
@@ -166,6 +179,8 @@ impl Core {
             last_dac_index: None,
             rows: Vec::new(),
             samples: Vec::new(),
+            raw: RawGatherer::default(),
+            raw_out: Vec::new(),
         }
     }
 
@@ -220,6 +235,8 @@ impl Core {
                 if let Some(s) = &stats {
                     self.absorb_stats(source, s);
                 }
+                // What the board sent before it changed state is recorded as it was.
+                self.flush_raw_of(source);
                 if let Some(id) = identity {
                     self.event(
                         Level::Info,
@@ -240,12 +257,17 @@ impl Core {
                     self.event(level, &format!("acquire.{source}"), state);
                 }
             }
-            Input::Block {
+            Input::Blocks {
                 source,
-                block,
+                blocks,
                 stats,
-                overflow_samples,
-            } => self.on_block(source, block, &stats, overflow_samples),
+            } => {
+                self.absorb_stats(source, &stats);
+                for (block, overflow_samples) in blocks {
+                    self.on_block(source, block, overflow_samples);
+                }
+                self.feed_monitor();
+            }
             Input::Readback { readback, stats } => {
                 self.absorb_stats(Source::Dac, &stats);
                 let index = readback.sample_index;
@@ -317,10 +339,8 @@ impl Core {
         &mut self,
         source: Source,
         block: bpc_drivers::device::SampleBlock,
-        stats: &LinkStats,
         overflow_samples: u64,
     ) {
-        self.absorb_stats(source, stats);
         let now = (self.clock)();
         self.time_base.anchor(block.first_index, now);
         if let Some(d) = &mut self.devices[source.index()] {
@@ -349,10 +369,9 @@ impl Core {
             );
         }
         self.aligner.push(source, block.first_index, &block.samples);
-        let seq = self.next_sequence(source);
-        self.recorder.raw(RawBlock {
+        let raw = RawBlock {
             source,
-            sequence: seq,
+            sequence: 0, // numbered when recorded
             first_index: block.first_index,
             first_time_ns: self.time_base.time_ns(block.first_index),
             period_ns: self.time_base.period_ns(),
@@ -361,10 +380,43 @@ impl Core {
             flags: block.flags,
             volts_per_count: self.adc_volts_per_count,
             samples: block.samples,
-        });
+        };
+        self.gather_raw(raw);
         self.process_rows();
     }
 
+    /// Gathers an ADC board's block (see [`gather`]) and records the blocks it completes.
+    fn gather_raw(&mut self, raw: RawBlock) {
+        self.raw.push(raw, &mut self.raw_out);
+        self.record_gathered();
+    }
+
+    /// Records the raw block being gathered for `source`, if any.
+    fn flush_raw_of(&mut self, source: Source) {
+        self.raw.flush(source, &mut self.raw_out);
+        self.record_gathered();
+    }
+
+    /// Numbers the gathered blocks per source and hands them to the recorder.
+    fn record_gathered(&mut self) {
+        let mut out = std::mem::take(&mut self.raw_out);
+        for mut block in out.drain(..) {
+            block.sequence = self.next_sequence(block.source);
+            self.recorder.raw(block);
+        }
+        self.raw_out = out;
+    }
+
+    /// Records every raw block being gathered (the status tick, and the end
+    /// of acquisition: nothing received stays unrecorded).
+    pub fn flush_raw(&mut self) {
+        self.raw.flush_all(&mut self.raw_out);
+        self.record_gathered();
+    }
+
+    /// Runs the servo on every row the aligner completed (one setpoint per
+    /// block, as the rows come) and gathers the rows for the monitor, which
+    /// [`Core::feed_monitor`] hands over once per input.
     fn process_rows(&mut self) {
         self.rows.clear();
         self.aligner.pop_ready(&mut self.rows);
@@ -373,7 +425,6 @@ impl Core {
         }
         let v = self.adc_volts_per_count;
         let volts = |c: Option<[i32; 4]>| c.map(|c| c.map(|x| f64::from(x) * v));
-        self.samples.clear();
         let mut last_output = None;
         for row in &self.rows {
             let nf_v = volts(row.of(Source::Nf));
@@ -409,6 +460,9 @@ impl Core {
             }
             let state = loop_state(s.servo.state());
             if state != self.loop_status.state {
+                // The rows before this block are the monitor's under the old state.
+                let this_block = self.samples.len() - self.rows.len();
+                self.feed_monitor_up_to(this_block);
                 let tripped = matches!(
                     state,
                     LoopState::TrippedBeamLost | LoopState::TrippedSaturation
@@ -421,8 +475,21 @@ impl Core {
                 self.event(level, "servo", format!("loop {}", state.name()));
             }
         }
+    }
+
+    /// Hands the monitor every row gathered since the last call (one push per
+    /// input, not per block), and records the decimated rows it completes.
+    fn feed_monitor(&mut self) {
+        self.feed_monitor_up_to(self.samples.len());
+    }
+
+    fn feed_monitor_up_to(&mut self, n: usize) {
+        if n == 0 {
+            return;
+        }
         let state = self.servo.as_ref().map(|_| self.loop_status.state);
-        let rows = self.monitor.push(&self.samples, self.piezo_v, state);
+        let rows = self.monitor.push(&self.samples[..n], self.piezo_v, state);
+        self.samples.drain(..n);
         for row in rows {
             self.recorder.decimated(row);
         }
