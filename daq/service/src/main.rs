@@ -125,8 +125,12 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         Some(p) => Config::load(p)?,
         None => Config::virtual_default(),
     };
+    // One worker: the service's async work (device tasks, core, DAC task, HTTP) is a few % of a
+    // core, and on one thread a frame's chain (device task → core → DAC task) wakes no other
+    // thread (daq/SOAK.md: 9.7 % of a core against 11.2 % with two workers). The recorder and
+    // the virtual bench have their own threads.
     let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
+        .worker_threads(1)
         .thread_name("bpc-daqd")
         .enable_all()
         .build()
