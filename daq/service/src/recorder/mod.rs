@@ -28,6 +28,9 @@ pub use scan::{
 };
 pub use writer::{DiskSink, Engine, FileSink, Item, McapFile, WriteSeek};
 
+/// The chunks' zstd level unless configured (see [`RecorderConfig::zstd_level`]).
+pub const DEFAULT_ZSTD_LEVEL: u32 = 1;
+
 /// How the recorder writes files.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecorderConfig {
@@ -46,6 +49,9 @@ pub struct RecorderConfig {
     pub flush_interval: Duration,
     /// Items the queue to the writer thread holds; beyond it items are dropped and counted.
     pub queue_capacity: usize,
+    /// zstd level of the chunks (1 = fastest; 0 = zstd's default, 3). See
+    /// `daq/RECORDING.md` for the measured sizes and times.
+    pub zstd_level: u32,
     /// Host name written into every file's `bpc` metadata record.
     pub host: String,
 }
@@ -60,6 +66,7 @@ impl Default for RecorderConfig {
             chunk_bytes: 1 << 20,
             flush_interval: Duration::from_secs(1),
             queue_capacity: 4096,
+            zstd_level: DEFAULT_ZSTD_LEVEL,
             host: local_host_name(),
         }
     }
@@ -147,7 +154,14 @@ struct Queue {
     commands: VecDeque<(Instant, Command)>,
     /// Items (not control commands) waiting; control commands are never dropped.
     items: usize,
+    /// Control commands waiting (the writer takes them at once).
+    control: usize,
 }
+
+/// How long the writer lets items gather after the first one arrives before
+/// it takes them (unless a control command comes, or the queue is half full):
+/// it wakes at most about this often, not once per item.
+pub const WRITER_GATHER: Duration = Duration::from_millis(10);
 
 struct Shared {
     queue: Mutex<Queue>,
@@ -166,7 +180,10 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 impl Shared {
     fn push(&self, command: Command) {
         let mut q = lock(&self.queue);
-        if matches!(command, Command::Item(_)) {
+        let control = !matches!(command, Command::Item(_));
+        if control {
+            q.control += 1;
+        } else {
             if q.items >= self.capacity {
                 drop(q);
                 self.dropped.fetch_add(1, Ordering::Relaxed);
@@ -174,25 +191,49 @@ impl Shared {
             }
             q.items += 1;
         }
+        // The writer sleeps on an empty queue, and lets items gather for
+        // `WRITER_GATHER` after the first: wake it for the first item, a control
+        // command, or a half-full queue; not for every item.
+        let wake = q.commands.is_empty() || control || q.items == self.capacity.div_ceil(2);
         q.commands.push_back((Instant::now(), command));
         drop(q);
-        self.ready.notify_one();
+        if wake {
+            self.ready.notify_one();
+        }
     }
 
-    fn pop(&self) -> Command {
+    /// Whether the writer should take the queue now.
+    fn urgent(&self, q: &Queue) -> bool {
+        q.control > 0 || q.items >= self.capacity.div_ceil(2)
+    }
+
+    /// Waits for commands, lets items gather for [`WRITER_GATHER`] after the
+    /// first (less when a control command comes or the queue is half full),
+    /// then moves every queued one into `into` (empty on entry), in order: the
+    /// writer wakes and takes the lock once per batch, not per item.
+    fn pop_all(&self, into: &mut VecDeque<(Instant, Command)>) {
         let mut q = lock(&self.queue);
-        loop {
-            if let Some((_, command)) = q.commands.pop_front() {
-                if matches!(command, Command::Item(_)) {
-                    q.items -= 1;
-                }
-                return command;
-            }
+        while q.commands.is_empty() {
             q = self
                 .ready
                 .wait(q)
                 .unwrap_or_else(|poisoned| poisoned.into_inner());
         }
+        let until = Instant::now() + WRITER_GATHER;
+        while !self.urgent(&q) {
+            let now = Instant::now();
+            if now >= until {
+                break;
+            }
+            q = self
+                .ready
+                .wait_timeout(q, until - now)
+                .unwrap_or_else(|poisoned| poisoned.into_inner())
+                .0;
+        }
+        std::mem::swap(&mut q.commands, into);
+        q.items = 0;
+        q.control = 0;
     }
 }
 
@@ -250,18 +291,23 @@ impl Recorder {
         let thread = std::thread::Builder::new()
             .name("bpc-recorder".into())
             .spawn(move || {
+                let mut batch = VecDeque::new();
                 loop {
-                    let command = thread_shared.pop();
-                    match command {
-                        Command::Item(item) => engine.item(&item),
-                        Command::Start => engine.start(),
-                        Command::Stop => engine.stop(),
-                        Command::Shutdown => {
-                            let files = engine.finish();
-                            *lock(&thread_shared.writer) = engine.stats().clone();
-                            return files;
+                    thread_shared.pop_all(&mut batch);
+                    for (_, command) in batch.drain(..) {
+                        match command {
+                            Command::Item(item) => engine.item(&item),
+                            Command::Start => engine.start(),
+                            Command::Stop => engine.stop(),
+                            Command::Shutdown => {
+                                let files = engine.finish();
+                                *lock(&thread_shared.writer) = engine.stats().clone();
+                                return files;
+                            }
                         }
                     }
+                    // The counters once per batch (they hold strings: a clone per item cost
+                    // an allocation each).
                     *lock(&thread_shared.writer) = engine.stats().clone();
                 }
             })
