@@ -7,7 +7,7 @@
 #                                    runs and agrees with its peer; speed figures mean nothing
 #   ci/bench.sh --only BENCH [FILTER]  one benchmark (spectra_peers, servo_step, can_decode,
 #                                    mcap_write, closed_loop, plant_throughput, noise, erf,
-#                                    daqd_cpu), optionally only its
+#                                    vcan_acquire, daqd_cpu), optionally only its
 #                                    workloads whose name holds FILTER (this is the command each
 #                                    row of the table names)
 #   ci/bench.sh --write-docs         the full run, then the table and the machine into BENCHMARKS.md
@@ -24,7 +24,14 @@
 # disagreement. Knobs: BPC_BENCH_REPEATS (default 5, 1 with --quick), DAQD_CPU_SECONDS (the
 # service's real-time run in daqd_cpu, default 60).
 #
-# Not here: the ADC acquisition over vcan against a C reader (not built yet; see BENCHMARKS.md).
+# vcan_acquire needs kernel vcan: it runs inside `ci/vcan.sh -- ...` (native vcan, else the
+# User-Mode Linux guest), with the C reader (ci/bench/peers/can_reader.c) compiled here by cc -O2.
+# Where neither vcan nor a guest can be had it is skipped with a message (ci/vcan.sh
+# --allow-no-vcan), except under CI=true, where that fails as the vcan suite does. Knob:
+# BPC_VCAN_FRAMES (frames per repeat: 200000, 5000 with --quick).
+#
+# Not here: nothing of issue 12's list (the ADC acquisition over vcan against a C reader, the
+# last one missing, is vcan_acquire).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
@@ -51,7 +58,7 @@ while [[ $# -gt 0 ]]; do
             fi
             ;;
         -h | --help)
-            sed -n '2,25p' "$0"
+            sed -n '2,/^set -euo/p' "$0" | sed '$d'
             exit 0
             ;;
         *)
@@ -66,7 +73,11 @@ say() { printf 'bench.sh: %s\n' "$*" >&2; }
 t_start=$(date +%s)
 
 # --- the peers' venv --------------------------------------------------------------------------
-if [[ ! -x "$venv/bin/python" ]] || ! cmp -s "$reqs" "$venv/requirements.txt"; then
+# Only the Python peers need it (spectra_peers, mcap_write): a run of one other benchmark skips it.
+no_python=" servo_step can_decode closed_loop plant_throughput noise erf vcan_acquire daqd_cpu "
+if [[ $venv_only -eq 0 && -n "$only" && "$no_python" == *" $only "* ]]; then
+    :
+elif [[ ! -x "$venv/bin/python" ]] || ! cmp -s "$reqs" "$venv/requirements.txt"; then
     say "making the peers' venv in $venv (pip install -r ci/bench/requirements.txt)"
     rm -rf "$venv"
     python3 -m venv "$venv"
@@ -91,6 +102,7 @@ benches=(
     "can_decode bpc-drivers"
     "mcap_write bpc-daqd"
     "closed_loop bpc-harness"
+    "vcan_acquire bpc-drivers"
     "plant_throughput bpc-sim"
     "noise bpc-sim"
     "erf bpc-sim"
@@ -143,11 +155,39 @@ if [[ ${#selected[@]} -gt 0 ]]; then
 fi
 
 failed=()
+# vcan_acquire: the benchmark's executable and the C reader run in a vcan guest (ci/vcan.sh).
+run_vcan_acquire() {
+    local exe reader="$out_dir/can_reader" envs=()
+    exe="$(cargo "${mode[@]}" --workspace --no-run --locked --quiet --bench vcan_acquire --message-format=json |
+        grep '"reason":"compiler-artifact"' | grep -o '"executable":"[^"]*vcan_acquire[^"]*"' |
+        sed 's/^"executable":"//; s/"$//' | tail -n 1)"
+    [[ -x "$exe" ]] || { echo "bench.sh: no vcan_acquire executable from cargo"; return 1; }
+    cc -O2 -Wall -o "$reader" ci/bench/peers/can_reader.c || return 1
+    envs=(BPC_CAN_READER="$reader" BPC_BENCH_REQUIRE_VCAN=1)
+    [[ $quick -eq 1 ]] && envs+=(BPC_BENCH_QUICK=1)
+    [[ -n "${BPC_BENCH_REPEATS:-}" ]] && envs+=(BPC_BENCH_REPEATS="$BPC_BENCH_REPEATS")
+    [[ -n "${BPC_VCAN_FRAMES:-}" ]] && envs+=(BPC_VCAN_FRAMES="$BPC_VCAN_FRAMES")
+    ci/vcan.sh --allow-no-vcan -- env "${envs[@]}" "$exe"
+}
+
 for b in "${selected[@]}"; do
     name="${b%% *}"
     log="$out_dir/$name.log"
     say "running $name"
     t0=$(date +%s)
+    if [[ $name == vcan_acquire ]]; then
+        if run_vcan_acquire >"$log" 2>&1; then
+            status=ok
+            grep -q '^ROW	' "$log" || status="skipped (no vcan here and no guest: see the lines above)"
+        else
+            status=FAILED
+            failed+=("$name")
+        fi
+        grep -e '^vcan_acquire: ' -e '^vcan\.sh: ' -e '^==> kernel' -e '^bench\.sh: ' "$log" | sed "s/^/  $name: /" >&2 || true
+        grep '^ROW	' "$log" | cut -f2- >>"$rows" || true
+        say "$name: $status in $(($(date +%s) - t0)) s"
+        continue
+    fi
     if cargo "${mode[@]}" --workspace --locked --quiet --bench "$name" -- ${filter:+"$filter"} >"$log" 2>&1; then
         status=ok
     else

@@ -25,6 +25,9 @@ mod imp {
     const ENETDOWN: i32 = 100;
     const ENOBUFS: i32 = 105;
     const CAN_ERR_BUSOFF: u32 = 0x0000_0040;
+    const SOL_SOCKET: i32 = 1;
+    const SO_RCVBUF: i32 = 8;
+    const SO_RCVBUFFORCE: i32 = 33;
 
     #[derive(Debug)]
     enum Sock {
@@ -220,6 +223,24 @@ mod imp {
             }
         }
 
+        /// Ask for a socket receive buffer of `bytes` (the kernel doubles it for its
+        /// bookkeeping): `SO_RCVBUFFORCE` where the process may (`CAP_NET_ADMIN`), else
+        /// `SO_RCVBUF`, which the kernel caps at `net.core.rmem_max`. Frames that arrive
+        /// while the buffer is full are dropped by the kernel, so a reader that may lag (a
+        /// loaded host, a burst) wants more than the default.
+        pub fn set_recv_buffer(&self, bytes: usize) -> Result<(), CanError> {
+            let v = i32::try_from(bytes).unwrap_or(i32::MAX / 2);
+            let r = match &self.sock {
+                Sock::Classic(s) => s
+                    .set_socket_option_int(SOL_SOCKET, SO_RCVBUFFORCE, v)
+                    .or_else(|_| s.set_socket_option_int(SOL_SOCKET, SO_RCVBUF, v)),
+                Sock::Fd(s) => s
+                    .set_socket_option_int(SOL_SOCKET, SO_RCVBUFFORCE, v)
+                    .or_else(|_| s.set_socket_option_int(SOL_SOCKET, SO_RCVBUF, v)),
+            };
+            r.map_err(|e| io_error(&self.interface, e))
+        }
+
         /// Replace the receive filters.
         pub fn set_filters(&mut self, filters: &[CanFilter]) -> Result<(), CanError> {
             let sc = to_sc_filters(filters);
@@ -267,6 +288,10 @@ mod imp {
             Err(CanError::Unsupported(
                 "SocketCAN exists only on Linux".into(),
             ))
+        }
+        /// Unreachable off Linux.
+        pub fn set_recv_buffer(&self, _bytes: usize) -> Result<(), CanError> {
+            Ok(())
         }
         /// Unreachable off Linux.
         pub fn set_filters(&mut self, _filters: &[CanFilter]) -> Result<(), CanError> {
