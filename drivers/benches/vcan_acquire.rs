@@ -27,7 +27,8 @@
 //! sample and sum them into a checksum. All three must get exactly N frames, none bad, and
 //! the checksums must equal the sender's.
 //!
-//! Knobs: `BPC_BENCH_QUICK=1` (few frames, one repeat), `BPC_BENCH_REPEATS`,
+//! Knobs: `BPC_BENCH_QUICK=1` (few frames, one repeat), `BPC_BENCH_REPEATS` (default 9: timings
+//! in the guest move a lot on a shared machine),
 //! `BPC_VCAN_FRAMES` (N), `BPC_CAN_READER` (the C reader's executable; else it is compiled
 //! with `cc -O2` into the temporary directory), `BPC_VCAN_IFACE` (default `vcan0`).
 
@@ -279,7 +280,7 @@ fn main() {
     let iface = std::env::var("BPC_VCAN_IFACE").unwrap_or_else(|_| "vcan0".into());
     let n = env_usize("BPC_VCAN_FRAMES").unwrap_or(if quick { 5_000 } else { 200_000 });
     let repeats = env_usize("BPC_BENCH_REPEATS")
-        .unwrap_or(if quick { 1 } else { 5 })
+        .unwrap_or(if quick { 1 } else { 9 })
         .max(1);
     if !std::path::Path::new("/sys/class/net").join(&iface).exists() {
         println!(
@@ -393,15 +394,21 @@ fn main() {
         (2, "C reader, recvmmsg (64 frames per call)"),
     ] {
         let (c_rate, c_cell) = describe(n, &times[w]);
-        let ratio = bpc_rate / c_rate;
+        // The ratio of each repeat (the two readers on the same frames, one after the other),
+        // then their median: steadier on a shared machine than the ratio of the medians.
+        let paired: Vec<f64> = times[w].iter().zip(&times[0]).map(|(c, b)| c / b).collect();
+        let ratio = median(&paired);
+        let lo = paired.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = paired.iter().copied().fold(0.0, f64::max);
         let verdict = if ratio >= 0.8 { "met" } else { "MISSED" };
         println!(
-            "vcan_acquire: bpc {} vs {peer} {}: {ratio:.2}×",
+            "vcan_acquire: bpc {} vs {peer} {}: {ratio:.2}× (median of the repeats' ratios, {lo:.2}–{hi:.2}; {:.2}× of the medians)",
             rate(bpc_rate),
-            rate(c_rate)
+            rate(c_rate),
+            bpc_rate / c_rate
         );
         println!(
-            "ROW\tADC stream acquisition over {iface} ({}): {n} FD frames read and decoded\t{bpc_cell}\t{peer}: {c_cell}\t{ratio:.2}× (target ≥ 0.8×: {verdict})\t{agree}\tci/bench.sh --only vcan_acquire",
+            "ROW\tADC stream acquisition over {iface} ({}): {n} FD frames read and decoded\t{bpc_cell}\t{peer}: {c_cell}\t{ratio:.2}× (median of the {repeats} repeats' ratios, {lo:.2}–{hi:.2}; target ≥ 0.8×: {verdict})\t{agree}\tci/bench.sh --only vcan_acquire",
             where_vcan()
         );
     }
