@@ -21,7 +21,7 @@
 # The Python peers (ci/bench/peers/*.py) run from a venv in $CARGO_TARGET_DIR/venv-bench (default
 # target/), made with pip from ci/bench/requirements.txt (pinned) and reused while that file is
 # unchanged. A peer that cannot run fails the run (BPC_BENCH_REQUIRE_PEERS=1), as does any
-# disagreement. Knobs: BPC_BENCH_REPEATS (default 5, 1 with --quick), DAQD_CPU_SECONDS (the
+# disagreement. Knobs: BPC_BENCH_REPEATS (default 5, vcan_acquire 9, 1 with --quick), DAQD_CPU_SECONDS (the
 # service's real-time run in daqd_cpu, default 60).
 #
 # vcan_acquire needs kernel vcan: it runs inside `ci/vcan.sh -- ...` (native vcan, else the
