@@ -311,13 +311,58 @@ impl Kernel {
 
     /// `Σ w_l (x_l − trend_l) e^{−2πi m l/L}` for one segment.
     fn apply(&self, seg: &[f64], detrend: Detrend) -> Complex64 {
-        let (mut sr, mut si, mut sx, mut slx) = (0.0, 0.0, 0.0, 0.0);
-        for (l, ((x, vr), vi)) in seg.iter().zip(&self.re).zip(&self.im).enumerate() {
-            sr += x * vr;
-            si += x * vi;
-            sx += x;
-            slx += l as f64 * x;
+        // Four lanes of independent sums (a float sum is not reassociated by the compiler, so
+        // one chain per sum would wait on each add's latency), folded at the end; only the sums
+        // the detrend needs.
+        const LANES: usize = 4;
+        let (mut sr, mut si, mut sx, mut slx) =
+            ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+        let n4 = seg.len() / LANES * LANES;
+        let chunks = seg[..n4]
+            .chunks_exact(LANES)
+            .zip(self.re[..n4].chunks_exact(LANES))
+            .zip(self.im[..n4].chunks_exact(LANES));
+        match detrend {
+            Detrend::None => {
+                for ((x, vr), vi) in chunks {
+                    for i in 0..LANES {
+                        sr[i] += x[i] * vr[i];
+                        si[i] += x[i] * vi[i];
+                    }
+                }
+            }
+            Detrend::Constant => {
+                for ((x, vr), vi) in chunks {
+                    for i in 0..LANES {
+                        sr[i] += x[i] * vr[i];
+                        si[i] += x[i] * vi[i];
+                        sx[i] += x[i];
+                    }
+                }
+            }
+            Detrend::Linear => {
+                let mut l = [0.0, 1.0, 2.0, 3.0];
+                for ((x, vr), vi) in chunks {
+                    for i in 0..LANES {
+                        sr[i] += x[i] * vr[i];
+                        si[i] += x[i] * vi[i];
+                        sx[i] += x[i];
+                        slx[i] += l[i] * x[i];
+                        l[i] += LANES as f64;
+                    }
+                }
+            }
         }
+        // The tail (fewer than four samples), into lane 0.
+        for l in n4..seg.len() {
+            let x = seg[l];
+            sr[0] += x * self.re[l];
+            si[0] += x * self.im[l];
+            sx[0] += x;
+            slx[0] += l as f64 * x;
+        }
+        let fold = |a: [f64; LANES]| (a[0] + a[1]) + (a[2] + a[3]);
+        let (sr, si, sx, slx) = (fold(sr), fold(si), fold(sx), fold(slx));
         let s = Complex64::new(sr, si);
         let n = seg.len() as f64;
         match detrend {
