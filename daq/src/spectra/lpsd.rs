@@ -354,10 +354,10 @@ impl Kernel {
             }
         }
         // The tail (fewer than four samples), into lane 0.
-        for l in n4..seg.len() {
-            let x = seg[l];
-            sr[0] += x * self.re[l];
-            si[0] += x * self.im[l];
+        let tail = seg[n4..].iter().zip(&self.re[n4..]).zip(&self.im[n4..]);
+        for (l, ((x, vr), vi)) in (n4..).zip(tail) {
+            sr[0] += x * vr;
+            si[0] += x * vi;
             sx[0] += x;
             slx[0] += l as f64 * x;
         }
