@@ -357,17 +357,13 @@ impl KeptOrderStatistics {
         let (bins, keep) = (self.bins, self.keep);
         let columns = block.len() / bins;
         debug_assert!(columns <= TRANSPOSE_BLOCK);
-        for row in block.chunks_exact(bins) {
-            for (s, v) in self.sum.iter_mut().zip(row) {
-                *s += v;
-            }
-        }
         let sign = if self.top { 1.0 } else { -1.0 };
-        // Each bin's largest key of the block, row by row (contiguous): a bin whose largest
-        // does not beat its threshold is not visited (its buffer is not touched).
+        // Row by row (contiguous): the sums, and each bin's largest key of the block: a bin whose
+        // largest does not beat its threshold is not visited (its buffer is not touched).
         self.block_max.fill(f64::NEG_INFINITY);
         for row in block.chunks_exact(bins) {
-            for (m, v) in self.block_max.iter_mut().zip(row) {
+            for ((s, m), v) in self.sum.iter_mut().zip(&mut self.block_max).zip(row) {
+                *s += v;
                 *m = m.max(sign * v);
             }
         }
