@@ -19,7 +19,7 @@ use std::time::Instant;
 use bpc_daq::spectra::lpsd::{LpsdConfig, SegmentPlacement, lpsd, plan};
 use bpc_daq::spectra::rms::cumulative_rms;
 use bpc_daq::spectra::spectrogram::{PercentileSpectra, percentile_spectra, percentile_spectrum};
-use bpc_daq::spectra::{Welch, WelchConfig};
+use bpc_daq::spectra::{Welch, WelchConfig, welch_spectra};
 use peer::{TempFile, Timings, Verdicts};
 
 const FS: f64 = 10_000.0;
@@ -96,19 +96,29 @@ fn main() {
     verdicts.finish();
 }
 
-/// bpc's Welch ASD of every channel (channel-major), channels one after the other.
-fn bpc_welch(data: &[f64], channels: usize, segment: usize) -> Vec<f64> {
+/// bpc's Welch ASD of every channel (channel-major): `welch_spectra` (the channels on every core,
+/// or one channel's segments on two threads), or one after the other on one thread.
+fn bpc_welch(data: &[f64], channels: usize, segment: usize, parallel: bool) -> Vec<f64> {
     let n = data.len() / channels;
+    let cfg = WelchConfig::new(FS, segment);
+    if parallel {
+        let jobs: Vec<(&[f64], WelchConfig)> =
+            data.chunks_exact(n).map(|ch| (ch, cfg.clone())).collect();
+        return welch_spectra(&jobs)
+            .into_iter()
+            .flat_map(|r| r.and_then(|psd| psd.sqrt()).expect("asd").value)
+            .collect();
+    }
     data.chunks_exact(n)
         .flat_map(|ch| {
-            let mut w = Welch::new(WelchConfig::new(FS, segment)).expect("config");
+            let mut w = Welch::new(cfg.clone()).expect("config");
             w.push(ch);
             w.asd().expect("asd").value
         })
         .collect()
 }
 
-/// Returns bpc's median time.
+/// Returns bpc's median time on one thread (what the streamed case is held to).
 fn welch_case(
     name: &str,
     data: &[f64],
@@ -119,7 +129,42 @@ fn welch_case(
     verdicts: &mut Verdicts,
 ) -> f64 {
     let segment = (FS / res_hz) as usize;
-    let (bpc_t, asd) = Timings::measure(reps, || bpc_welch(data, channels, segment));
+    let (one_t, one_thread) = Timings::measure(reps, || bpc_welch(data, channels, segment, false));
+    // Several channels: a channel per thread; one: its segments shared between two threads.
+    let threads = std::thread::available_parallelism().map_or(1, |t| {
+        if channels == 1 {
+            t.get().min(2)
+        } else {
+            t.get().min(channels)
+        }
+    });
+    let (bpc_t, asd) = if threads > 1 {
+        let (t, asd) = Timings::measure(reps, || bpc_welch(data, channels, segment, true));
+        assert_eq!(
+            asd, one_thread,
+            "the channels on {threads} threads give what they give one after another"
+        );
+        (t, asd)
+    } else {
+        (one_t.clone(), one_thread)
+    };
+    let bpc_cell = |peer_s: f64| {
+        if threads > 1 {
+            format!(
+                "{} ({threads} threads, {}); one thread: {} ({:.2}× the peer)",
+                bpc_t.describe(),
+                if channels == 1 {
+                    "the segments shared"
+                } else {
+                    "a channel each"
+                },
+                one_t.describe(),
+                peer_s / one_t.median_s()
+            )
+        } else {
+            format!("{} (one thread)", bpc_t.describe())
+        }
+    };
     let samples = data.len() as f64;
     println!(
         "{name}: bpc {} ({:.1} MS/s)",
@@ -156,8 +201,8 @@ fn welch_case(
                         "Welch ASD {channels} ch × {} s, {res_hz} Hz",
                         data.len() / channels / FS as usize
                     ),
-                    &bpc_t.describe(),
-                    &format!("{peer_name}: {}", run.timings.describe()),
+                    &bpc_cell(run.timings.median_s()),
+                    &format!("{peer_name} (one thread): {}", run.timings.describe()),
                     &ratio_cell(run.timings.median_s(), bpc_t.median_s(), target),
                     &agree,
                     &repro(name),
@@ -166,7 +211,7 @@ fn welch_case(
             Err(why) => peer::peer_missing(verdicts, name, &why),
         }
     }
-    bpc_t.median_s()
+    one_t.median_s()
 }
 
 /// The 95 % spectrum and the cumulative RMS of the mean PSD of every channel, from the same
@@ -373,7 +418,7 @@ fn stream_case(
     let asd = peer::read_f64(&out.0);
     let vs_memory = in_memory_s_per_sample.map_or("in memory: not run".to_string(), |m| {
         format!(
-            "{:.2} ns/sample vs {:.2} in memory ({:.2}×)",
+            "{:.2} ns/sample vs {:.2} in memory on one thread ({:.2}×; the transforms here are one thread, the reader another)",
             per_sample * 1e9,
             m * 1e9,
             per_sample / m
@@ -466,44 +511,63 @@ fn stream_case(
 }
 
 /// `--stream-child FILE OUT`: Welch of an interleaved 8-channel record read in 1 s blocks; prints
-/// the time and the peak RSS (KiB), writes the ASD (channel-major) to OUT.
+/// the time and the peak RSS (KiB), writes the ASD (channel-major) to OUT. A reader thread reads
+/// and de-interleaves the next block while this one's segments are transformed (two blocks in
+/// flight, their buffers handed back and reused), as a streaming analysis should: the disk and
+/// the transforms overlap instead of taking turns.
 fn stream_child() {
     let args: Vec<String> = std::env::args().collect();
-    let (path, out) = (&args[2], &args[3]);
+    let (path, out) = (args[2].clone(), &args[3]);
     let channels = 8;
     let block = FS as usize;
     let t0 = Instant::now();
-    let mut reader =
-        BufReader::with_capacity(1 << 20, std::fs::File::open(path).expect("open the record"));
+    let (full_tx, full_rx) = std::sync::mpsc::sync_channel::<(usize, Vec<Vec<f64>>)>(2);
+    let (empty_tx, empty_rx) = std::sync::mpsc::channel::<Vec<Vec<f64>>>();
+    for _ in 0..3 {
+        empty_tx
+            .send(vec![vec![0.0; block]; channels])
+            .expect("the reader is running");
+    }
+    let reader = std::thread::spawn(move || {
+        let mut reader =
+            BufReader::with_capacity(1 << 20, std::fs::File::open(path).expect("open the record"));
+        let mut bytes = vec![0u8; block * channels * 8];
+        while let Ok(mut per_channel) = empty_rx.recv() {
+            let mut filled = 0;
+            while filled < bytes.len() {
+                match reader.read(&mut bytes[filled..]).expect("read the record") {
+                    0 => break,
+                    k => filled += k,
+                }
+            }
+            let frames = filled / (8 * channels);
+            if frames == 0 {
+                return;
+            }
+            for (i, frame) in bytes[..frames * channels * 8]
+                .chunks_exact(channels * 8)
+                .enumerate()
+            {
+                for (c, v) in frame.chunks_exact(8).enumerate() {
+                    per_channel[c][i] = f64::from_le_bytes(v.try_into().expect("8 bytes"));
+                }
+            }
+            if full_tx.send((frames, per_channel)).is_err() {
+                return;
+            }
+        }
+    });
     let mut welch: Vec<Welch> = (0..channels)
         .map(|_| Welch::new(WelchConfig::new(FS, FS as usize)).expect("config"))
         .collect();
-    let mut bytes = vec![0u8; block * channels * 8];
-    let mut per_channel = vec![vec![0.0; block]; channels];
-    loop {
-        let mut filled = 0;
-        while filled < bytes.len() {
-            match reader.read(&mut bytes[filled..]).expect("read the record") {
-                0 => break,
-                k => filled += k,
-            }
-        }
-        let frames = filled / (8 * channels);
-        if frames == 0 {
-            break;
-        }
-        for (i, frame) in bytes[..frames * channels * 8]
-            .chunks_exact(channels * 8)
-            .enumerate()
-        {
-            for (c, v) in frame.chunks_exact(8).enumerate() {
-                per_channel[c][i] = f64::from_le_bytes(v.try_into().expect("8 bytes"));
-            }
-        }
+    for (frames, per_channel) in full_rx {
         for (w, x) in welch.iter_mut().zip(&per_channel) {
             w.push(&x[..frames]);
         }
+        // The reader may have stopped at the end of the record.
+        let _ = empty_tx.send(per_channel);
     }
+    reader.join().expect("the reader thread");
     let asd: Vec<f64> = welch
         .iter()
         .flat_map(|w| w.asd().expect("asd").value)

@@ -370,3 +370,69 @@ fn channels_on_every_core_give_what_they_give_one_by_one() {
         "the short channel's error, at its place"
     );
 }
+
+#[test]
+fn welch_of_channels_on_every_core_is_welch_of_each() {
+    use bpc_daq::spectra::{welch, welch_spectra};
+    let xs: Vec<Vec<f64>> = (0..5)
+        .map(|c| noise(3000 + 700 * c, 60 + c as u64))
+        .collect();
+    let short = noise(30, 11);
+    let mut bad = noise(2000, 12);
+    bad[17] = f64::NAN;
+    let cfg = WelchConfig::new(FS, 128).overlap(32);
+    let mut jobs: Vec<(&[f64], WelchConfig)> = xs
+        .iter()
+        .enumerate()
+        .map(|(i, x)| (x.as_slice(), cfg.clone().overlap(16 * i)))
+        .collect();
+    jobs.insert(1, (short.as_slice(), cfg.clone()));
+    jobs.push((bad.as_slice(), cfg.clone()));
+    let got = welch_spectra(&jobs);
+    assert_eq!(got.len(), jobs.len());
+    for ((x, c), r) in jobs.iter().zip(&got) {
+        assert_eq!(r, &welch(x, c.clone()), "bit for bit, error for error");
+    }
+    assert_eq!(
+        got[1],
+        Err(SpectraError::NotEnoughData {
+            have: 30,
+            need: 128
+        }),
+        "the short channel's error, at its place"
+    );
+    assert!(
+        got.last().unwrap().is_err(),
+        "the channel with a NaN is refused"
+    );
+    assert!(got[0].is_ok() && got[5].is_ok());
+}
+
+#[test]
+fn a_long_record_on_two_threads_is_the_streamed_estimate_bit_for_bit() {
+    use bpc_daq::spectra::{Average, Welch, welch, welch_spectra};
+    // 600 segments of 4096 (2.4 M samples of work): long enough for `welch` to share them.
+    let x = noise(4096 * 300 + 2048 + 777, 91);
+    for (cfg, what) in [
+        (WelchConfig::new(FS, 4096), "mean, half overlap"),
+        (
+            WelchConfig::new(FS, 4096)
+                .overlap(1024)
+                .average(Average::Median),
+            "median, quarter overlap",
+        ),
+    ] {
+        let mut streamed = Welch::new(cfg.clone()).unwrap();
+        for chunk in x.chunks(10_007) {
+            streamed.push(chunk);
+        }
+        let want = streamed.psd().unwrap();
+        let got = welch(&x, cfg.clone()).unwrap();
+        assert_eq!(got, want, "{what}: one-shot against streamed");
+        assert_eq!(
+            welch_spectra(&[(x.as_slice(), cfg)]).remove(0).unwrap(),
+            want,
+            "{what}: one channel through welch_spectra"
+        );
+    }
+}

@@ -6,7 +6,8 @@
 //!
 //! - [`window`]: window functions (periodic, as SciPy's `get_window`) and their bandwidths;
 //! - [`detrend`]: per-segment detrending;
-//! - [`welch`](mod@welch): the streaming Welch PSD/ASD estimator and its one-shot form;
+//! - [`welch`](mod@welch): the streaming Welch PSD/ASD estimator, its one-shot form, and several
+//!   channels on every core;
 //! - [`cross`]: cross-spectral density, H1 transfer function and coherence;
 //! - [`spectrogram`]: per-segment spectra and percentile ("95 %") spectra;
 //! - [`rms`]: cumulative RMS and band-limited RMS (from a PSD and on a stream);
@@ -22,11 +23,12 @@ pub mod units;
 pub mod welch;
 pub mod window;
 
+mod cores;
 mod segment;
 
 pub use detrend::Detrend;
 pub use units::{Quantity, Units};
-pub use welch::{Average, Scaling, Spectrum, Welch, WelchConfig, welch};
+pub use welch::{Average, Scaling, Spectrum, Welch, WelchConfig, welch, welch_spectra};
 pub use window::Window;
 
 /// Why a spectral estimate could not be made.

@@ -9,6 +9,7 @@
 //! or streaming, from a [`PercentileAccumulator`] that keeps a logarithmic histogram per bin
 //! (bounded memory; relative error below one histogram bin, `10^(1/bins_per_decade) − 1`).
 
+use super::cores::each_on_every_core;
 use super::segment::{Periodogram, Segmenter};
 use super::units::Units;
 use super::welch::{Spectrum, WelchConfig};
@@ -263,41 +264,9 @@ pub fn percentile_spectra(
     channels: &[(&[f64], WelchConfig)],
     p: f64,
 ) -> Vec<Result<PercentileSpectra, SpectraError>> {
-    let threads = std::thread::available_parallelism()
-        .map_or(1, std::num::NonZeroUsize::get)
-        .min(channels.len())
-        .max(1);
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let mut results: Vec<Option<Result<PercentileSpectra, SpectraError>>> =
-        (0..channels.len()).map(|_| None).collect();
-    let done: Vec<Vec<(usize, Result<PercentileSpectra, SpectraError>)>> =
-        std::thread::scope(|scope| {
-            let workers: Vec<_> = (0..threads)
-                .map(|_| {
-                    scope.spawn(|| {
-                        let mut mine = Vec::new();
-                        loop {
-                            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                            let Some((x, config)) = channels.get(i) else {
-                                return mine;
-                            };
-                            mine.push((i, percentile_spectrum(x, config.clone(), p)));
-                        }
-                    })
-                })
-                .collect();
-            workers
-                .into_iter()
-                .map(|w| w.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-                .collect()
-        });
-    for (i, r) in done.into_iter().flatten() {
-        results[i] = Some(r);
-    }
-    results
-        .into_iter()
-        .map(|r| r.expect("every channel index is taken by exactly one worker"))
-        .collect()
+    each_on_every_core(channels, |(x, config)| {
+        percentile_spectrum(x, config.clone(), p)
+    })
 }
 
 /// Per bin, the sum of the columns pushed and the values among them that a percentile's two

@@ -2,6 +2,7 @@
 //! arrive; segments are transformed as soon as they are complete, and only the partial segment and
 //! the per-bin accumulators are kept (mean averaging: O(bins) memory however long the stream).
 
+use super::cores::each_on_every_core;
 use super::segment::{BinAverager, Periodogram, Segmenter, check_segmentation};
 use super::units::{Quantity, Units};
 use super::{Detrend, SpectraError, Window, invalid};
@@ -262,8 +263,15 @@ impl Welch {
     }
 }
 
-/// One-shot Welch PSD of `samples` (as `scipy.signal.welch`).
+/// One-shot Welch PSD of `samples` (as `scipy.signal.welch`). A long record's segments are shared
+/// between two threads where the machine has two cores; the result is the one-thread result bit
+/// for bit.
 pub fn welch(samples: &[f64], config: WelchConfig) -> Result<Spectrum, SpectraError> {
+    welch_with(samples, config, true)
+}
+
+/// [`welch`], its segments shared between two threads where `split` and the record is long.
+fn welch_with(samples: &[f64], config: WelchConfig, split: bool) -> Result<Spectrum, SpectraError> {
     if samples.iter().any(|v| !v.is_finite()) {
         let at = samples.iter().position(|v| !v.is_finite()).unwrap_or(0);
         return Err(invalid(
@@ -273,11 +281,129 @@ pub fn welch(samples: &[f64], config: WelchConfig) -> Result<Spectrum, SpectraEr
         ));
     }
     let mut w = Welch::new(config)?;
-    w.push(samples);
+    w.push_record(samples, split);
     w.psd()
+}
+
+/// Segments a record must have before [`welch`] shares them between two threads: below this a
+/// thread costs more than it saves.
+const SPLIT_MIN_SEGMENTS: usize = 16;
+/// Samples a record must have (segments × length) before [`welch`] shares them.
+const SPLIT_MIN_WORK: usize = 1 << 20;
+/// Segment pairs the two threads exchange at a time.
+const SPLIT_BATCH: usize = 8;
+
+impl Welch {
+    /// Push a whole record into a fresh estimator. With `split`, two or more cores and a long
+    /// record, the odd segments are transformed on a second thread while this one transforms the
+    /// even ones, and every segment is added in its order: the result is [`Welch::push`]'s bit
+    /// for bit (the same operations on the same values in the same order), in about half the time.
+    fn push_record(&mut self, x: &[f64], split: bool) {
+        let (len, step) = (self.config.segment_len, self.config.step());
+        let segments = if x.len() >= len {
+            (x.len() - len) / step + 1
+        } else {
+            0
+        };
+        let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+        if !split
+            || cores < 2
+            || self.segmenter.seen() != 0
+            || segments < SPLIT_MIN_SEGMENTS
+            || segments * len < SPLIT_MIN_WORK
+        {
+            self.push(x);
+            return;
+        }
+        let segment = |i: usize| &x[i * step..i * step + len];
+        let bins = self.periodogram.bins();
+        let Self {
+            periodogram,
+            factors,
+            averager,
+            rejected,
+            ..
+        } = self;
+        let factors: &[f64] = factors;
+        // One segment's scaled power per bin (None: rejected), in a buffer from `spare`.
+        let values = |p: &mut Periodogram, i: usize, spare: &mut Vec<Vec<f64>>| {
+            p.transform(segment(i)).map(|z| {
+                let mut v = spare.pop().unwrap_or_else(|| Vec::with_capacity(bins));
+                v.clear();
+                v.extend(z.iter().zip(factors).map(|(z, f)| z.norm_sqr() * f));
+                v
+            })
+        };
+        // Segment pairs (2k, 2k + 1), exchanged a batch at a time (a thread's wake-up costs
+        // about what one transform does); the second thread may be one batch ahead, and the
+        // buffers of a batch come back to it once added.
+        let pairs = segments.div_ceil(2);
+        let batch_of = |b: usize| b * SPLIT_BATCH..((b + 1) * SPLIT_BATCH).min(pairs);
+        let batches = pairs.div_ceil(SPLIT_BATCH);
+        let (to_first, from_second) = std::sync::mpsc::sync_channel::<Vec<Option<Vec<f64>>>>(1);
+        let (back, returned) = std::sync::mpsc::channel::<Vec<Vec<f64>>>();
+        let mut second = periodogram.clone();
+        std::thread::scope(|scope| {
+            scope.spawn(move || {
+                let mut spare = Vec::new();
+                for b in 0..batches {
+                    while let Ok(old) = returned.try_recv() {
+                        spare.extend(old);
+                    }
+                    let odd = batch_of(b)
+                        .map(|k| 2 * k + 1)
+                        .filter(|&i| i < segments)
+                        .map(|i| values(&mut second, i, &mut spare))
+                        .collect();
+                    if to_first.send(odd).is_err() {
+                        return;
+                    }
+                }
+            });
+            let mut spare = Vec::new();
+            let mut add = |v: Option<Vec<f64>>, spare: &mut Vec<Vec<f64>>| match v {
+                Some(v) => {
+                    averager.add(v.iter().copied());
+                    spare.push(v);
+                }
+                None => *rejected += 1,
+            };
+            for b in 0..batches {
+                let even: Vec<_> = batch_of(b)
+                    .map(|k| values(periodogram, 2 * k, &mut spare))
+                    .collect();
+                // Err: the second thread panicked; the scope resumes its panic.
+                let Ok(odd) = from_second.recv() else {
+                    return;
+                };
+                let mut theirs = Vec::with_capacity(odd.len());
+                let mut odd = odd.into_iter();
+                for v in even {
+                    add(v, &mut spare);
+                    if let Some(w) = odd.next() {
+                        add(w, &mut theirs);
+                    }
+                }
+                let _ = back.send(theirs);
+            }
+        });
+        // The segments are done; the segmenter counts the samples and keeps the tail, as `push`
+        // would have left it.
+        let _ = self.segmenter.push(&[x], |_| {});
+    }
 }
 
 /// One-shot Welch ASD (or amplitude spectrum) of `samples`: the square root of [`welch`].
 pub fn welch_asd(samples: &[f64], config: WelchConfig) -> Result<Spectrum, SpectraError> {
     welch(samples, config)?.sqrt()
+}
+
+/// [`welch`] of several channels, each `(samples, config)`, one channel at a time per thread on
+/// up to `std::thread::available_parallelism()` threads. The results are those of calling
+/// [`welch`] on each channel in turn (bit for bit), one per channel in the order of `channels`;
+/// a channel's error stays at its place.
+pub fn welch_spectra(channels: &[(&[f64], WelchConfig)]) -> Vec<Result<Spectrum, SpectraError>> {
+    // One channel may share its segments between cores; several have the cores already.
+    let split = channels.len() == 1;
+    each_on_every_core(channels, |(x, config)| welch_with(x, config.clone(), split))
 }
