@@ -1,6 +1,7 @@
 //! The closed loop in lockstep, end to end: the virtual bench (plant and every board) and the host
-//! (ADC and DAC drivers, the servo) on the in-process CAN bus, one tokio thread, SYNC by SYNC —
-//! the rig the acceptance tests run — against real time (target ≥ 100×).
+//! (ADC and DAC drivers, the servo) on the in-process CAN bus, one tokio thread on a paused clock,
+//! SYNC by SYNC, the loop a task beside the bench's — the rig and runtime `bpc commission` runs
+//! its acceptance on — against real time (target ≥ 100×).
 //!
 //! Each run closes the loop on the paper's bench for `SECONDS` of simulated time (seed 21) and
 //! checks what a real-time rig must give: the servo locked at the end (a quick run of 1 s may still
@@ -35,21 +36,23 @@ fn main() {
     let mut last_state = None;
     for r in 0..repeats {
         let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
+            .enable_time()
             .start_paused(true)
             .build()
             .expect("runtime");
         let name: &'static str = Box::leak(format!("bench-closed-loop-{r}").into_boxed_str());
         let open = move || AnyCanBus::Loopback(LoopbackSocket::open(name, &OpenOptions::fd()));
         let t0 = Instant::now();
-        let run = rt.block_on(bench_scenarios::lockstep_loop(
-            open(),
-            open,
-            21,
-            periods,
-            periods / 2,
-            true,
-        ));
+        let run = rt
+            .block_on(rt.spawn(bench_scenarios::lockstep_loop(
+                open(),
+                open,
+                21,
+                periods,
+                periods / 2,
+                true,
+            )))
+            .expect("the loop task");
         times.push(t0.elapsed().as_secs_f64());
         hashes.push(run.hash);
         // A full run must end locked; a quick one (1 s) may still be in its engage ramp, but

@@ -66,7 +66,7 @@ use crate::verdict::{Location, Outcome, Verdict, overall};
 pub const CALIBRATION_VERSION: u32 = 2;
 
 /// What a run reports on its way (a progress bar, a log, a test).
-pub trait Progress {
+pub trait Progress: Send {
     /// A step begins: `step` of `total`, named.
     fn step(&mut self, index: usize, total: usize, name: &str);
     /// What the step is doing now.

@@ -286,7 +286,7 @@ impl Rig {
     async fn open(
         bench: Bench,
         plant: &PlantConfig,
-        open: &mut dyn FnMut() -> Result<AnyCanBus, CalibrationError>,
+        open: &mut (dyn FnMut() -> Result<AnyCanBus, CalibrationError> + Send),
         link: LinkConfig,
         stage: BoxedStream,
         stage_config: ShotConfig,

@@ -34,9 +34,9 @@ use tokio::io::{AsyncRead, AsyncWrite};
 use crate::error::{Error, ErrorKind};
 
 /// A bidirectional byte stream a driver can own.
-pub trait ByteStream: AsyncRead + AsyncWrite + Unpin + Send {}
+pub trait ByteStream: AsyncRead + AsyncWrite + Unpin + Send + Sync {}
 
-impl<T: AsyncRead + AsyncWrite + Unpin + Send> ByteStream for T {}
+impl<T: AsyncRead + AsyncWrite + Unpin + Send + Sync> ByteStream for T {}
 
 /// An owned, type-erased byte stream.
 pub type BoxedStream = Box<dyn ByteStream>;

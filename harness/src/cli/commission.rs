@@ -185,22 +185,36 @@ pub fn run_until(args: RunArgs, requirements: Option<&Path>, until: Until) -> an
             .build(),
     }
     .context("cannot start the async runtime")?;
-    let result = rt.block_on(async {
-        let mut rig = match &served {
-            Some((bus, dir)) => {
-                Rig::connect(bench, bus, &dir.join(SerialPort::Stage.name())).await?
+    // The job runs as a task, not as `block_on`'s own future: a task woken by the bench's
+    // task is queued, where waking `block_on`'s future parks and unparks the runtime each time
+    // (a third of a lockstep period).
+    let job = rt.spawn(async move {
+        let result = async {
+            let mut rig = match &served {
+                Some((bus, dir)) => {
+                    Rig::connect(bench, bus, &dir.join(SerialPort::Stage.name())).await?
+                }
+                None => {
+                    Rig::start_virtual(bench, seed.unwrap_or_default(), "bpc-commission").await?
+                }
+            };
+            let summary = commission::run(&mut rig, &inputs, &run_dir, &mut bar).await;
+            if let Some(vb) = rig.virtual_bench.take() {
+                vb.stop().await;
             }
-            None => Rig::start_virtual(bench, seed.unwrap_or_default(), "bpc-commission").await?,
-        };
-        let summary = commission::run(&mut rig, &inputs, &run_dir, &mut bar).await;
-        if let Some(vb) = rig.virtual_bench.take() {
-            vb.stop().await;
+            if let Some(p) = rig.pacer.take() {
+                p.stop().await;
+            }
+            anyhow::Ok(summary?)
         }
-        if let Some(p) = rig.pacer.take() {
-            p.stop().await;
-        }
-        anyhow::Ok(summary?)
+        .await;
+        (bar, run_dir, result)
     });
+    let (bar, run_dir, result) = match rt.block_on(job) {
+        Ok(done) => done,
+        Err(e) if e.is_panic() => std::panic::resume_unwind(e.into_panic()),
+        Err(e) => return Err(anyhow::anyhow!("the commissioning task was cancelled: {e}")),
+    };
     bar.finish();
     let summary = match result {
         Ok(s) => s,

@@ -43,8 +43,8 @@
 //! (`normalise_at_hz`, with `gain` ≈ 1/|P(UGF)|), so [`design_ugf_hz`] is that
 //! frequency (20 Hz tilt, 1 Hz shift in the default set).
 
-use std::cell::Cell;
 use std::f64::consts::{PI, TAU};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use bpc_daq::filter::{AnalogZpk, Cascade};
@@ -472,7 +472,9 @@ pub async fn measure_noise<B: CanBus>(
     let mut to_after = CrossWelch::new(cfg(), unit).map_err(spectra)?;
     let mut to_before = CrossWelch::new(cfg(), unit).map_err(spectra)?;
     let n0 = wire.next_sync;
-    let last = Cell::new(0.0);
+    // The excitation of this period, shared by the two closures (f64 bits; the loop may run as a
+    // task that moves between threads, so the cell must be Sync).
+    let last = AtomicU64::new(0f64.to_bits());
     let cap = total as usize;
     let (mut x, mut a, mut b) = (
         Vec::with_capacity(cap),
@@ -484,7 +486,7 @@ pub async fn measure_noise<B: CanBus>(
         settle + total,
         |_| {
             let v = scale * shaper.process(noise.normal());
-            last.set(v);
+            last.store(v.to_bits(), Ordering::Relaxed);
             let mut e = Excitation::default();
             e.error[dof] = v;
             e
@@ -499,7 +501,11 @@ pub async fn measure_noise<B: CanBus>(
             }
             // A lost period carries no excitation: it is recorded as such (the
             // held servo saw nothing), keeping the record contiguous.
-            x.push(if tp.now == n { last.get() } else { 0.0 });
+            x.push(if tp.now == n {
+                f64::from_bits(last.load(Ordering::Relaxed))
+            } else {
+                0.0
+            });
             a.push(tp.error_in[dof]);
             b.push(tp.error[dof]);
         },
