@@ -36,7 +36,7 @@ mod imp {
     const SO_RCVBUFFORCE: i32 = 33;
 
     /// Frames one `recvmmsg` call takes at most (an FD socket's batch).
-    const RX_BATCH: usize = 64;
+    pub const RX_BATCH: usize = 64;
     /// Bytes of a `struct canfd_frame` (`CANFD_MTU`); a classic frame is `CAN_MTU`.
     const CANFD_MTU: usize = 72;
     const CAN_MTU: usize = 16;
