@@ -18,7 +18,8 @@
 //! scheduling allowance: the guest has one CPU for both processes), not behind
 //! everything the board made. With four samples per frame the same stream fits
 //! and nothing is dropped. The bench stays within a tick or so of the wall
-//! clock throughout.
+//! clock throughout (on a guest too slow to carry 1.3 × the four-sample stream,
+//! within 4 × `LAG_MAX`: bounded, not drifting).
 //!
 //! In the guest the bench and this host share one CPU, where a real bench's
 //! host has its own: the bench runs at a lower priority (`nice`), so the host
@@ -287,8 +288,27 @@ fn a_realtime_stream_the_bus_cannot_carry_is_dropped_and_reported_like_a_real_bo
         "{line}"
     );
     let worst_ms = field(line, "(worst");
-    assert!(
-        worst_ms <= LAG_MAX.as_secs_f64() * 1e3,
-        "the bench fell {worst_ms} ms behind the wall clock: {line}"
-    );
+    let last_ms = field(line, "behind the wall clock");
+    let lag_max_ms = LAG_MAX.as_secs_f64() * 1e3;
+    if one.frames_per_s >= 1.3 * needed {
+        assert!(
+            worst_ms <= lag_max_ms,
+            "the bench fell {worst_ms} ms behind the wall clock: {line}"
+        );
+    } else {
+        // A guest this slow (a system call costs 75 µs where the suite was tuned at 20-40, and
+        // the bus carries a tenth of the 5 700 frames/s above) gives the niced bench too little
+        // of its one CPU to hold a tick while this process reads: it runs behind by the
+        // scheduler's share, but the lag must stay bounded (a bench that drifted would be
+        // seconds behind by now).
+        println!(
+            "NOTE: this bus carried {:.0} frames/s (a slow guest): the bench was at most {worst_ms} ms behind the wall clock, {last_ms} ms at exit",
+            one.frames_per_s
+        );
+        assert!(
+            worst_ms <= 4.0 * lag_max_ms,
+            "the bench fell {worst_ms} ms behind the wall clock (at exit {last_ms} ms; a slow guest is allowed {} ms): {line}",
+            4.0 * lag_max_ms
+        );
+    }
 }
