@@ -44,6 +44,67 @@ fn ratio_cell(peer_s: f64, bpc_s: f64, target: f64) -> String {
     format!("{r:.2}× (target ≥ {target}×: {verdict})")
 }
 
+/// bpc timed two ways on the same input: one channel after another on one thread, and through
+/// the library's every-core form; the two results must be equal bit for bit.
+struct BothWays<T> {
+    one: Timings,
+    cores: Timings,
+    threads: usize,
+    result: T,
+}
+
+impl<T: PartialEq + std::fmt::Debug> BothWays<T> {
+    /// `run(false)` on one thread, `run(true)` on up to `threads` (not run again where that is 1).
+    fn measure(reps: usize, threads: usize, mut run: impl FnMut(bool) -> T) -> Self {
+        let (one, result) = Timings::measure(reps, || run(false));
+        if threads <= 1 {
+            return BothWays {
+                cores: one.clone(),
+                one,
+                threads: 1,
+                result,
+            };
+        }
+        let (cores, on_cores) = Timings::measure(reps, || run(true));
+        assert_eq!(
+            on_cores, result,
+            "on {threads} threads bpc gives what it gives on one"
+        );
+        BothWays {
+            one,
+            cores,
+            threads,
+            result,
+        }
+    }
+
+    /// The bpc cell: the every-core time (`how` the threads share the work), and the one-thread
+    /// time with its ratio against the peer's `peer_s`.
+    fn cell(&self, how: &str, peer_s: f64) -> String {
+        if self.threads <= 1 {
+            return format!("{} (one thread)", self.one.describe());
+        }
+        format!(
+            "{} (up to {} threads, {how}); one thread: {} ({:.2}× the peer)",
+            self.cores.describe(),
+            self.threads,
+            self.one.describe(),
+            peer_s / self.one.median_s()
+        )
+    }
+}
+
+/// Threads the library's every-core forms use on this machine for `channels` channels.
+fn threads_for(channels: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+    // One channel: its segments shared with a second thread (a long record only).
+    if channels == 1 {
+        cores.min(2)
+    } else {
+        cores.min(channels)
+    }
+}
+
 fn main() {
     if std::env::args().nth(1).as_deref() == Some("--stream-child") {
         stream_child();
@@ -129,42 +190,15 @@ fn welch_case(
     verdicts: &mut Verdicts,
 ) -> f64 {
     let segment = (FS / res_hz) as usize;
-    let (one_t, one_thread) = Timings::measure(reps, || bpc_welch(data, channels, segment, false));
-    // Several channels: a channel per thread; one: its segments shared between two threads.
-    let threads = std::thread::available_parallelism().map_or(1, |t| {
-        if channels == 1 {
-            t.get().min(2)
-        } else {
-            t.get().min(channels)
-        }
+    let both = BothWays::measure(reps, threads_for(channels), |cores| {
+        bpc_welch(data, channels, segment, cores)
     });
-    let (bpc_t, asd) = if threads > 1 {
-        let (t, asd) = Timings::measure(reps, || bpc_welch(data, channels, segment, true));
-        assert_eq!(
-            asd, one_thread,
-            "the channels on {threads} threads give what they give one after another"
-        );
-        (t, asd)
+    let how = if channels == 1 {
+        "a long record's segments shared"
     } else {
-        (one_t.clone(), one_thread)
+        "a channel each"
     };
-    let bpc_cell = |peer_s: f64| {
-        if threads > 1 {
-            format!(
-                "{} ({threads} threads, {}); one thread: {} ({:.2}× the peer)",
-                bpc_t.describe(),
-                if channels == 1 {
-                    "the segments shared"
-                } else {
-                    "a channel each"
-                },
-                one_t.describe(),
-                peer_s / one_t.median_s()
-            )
-        } else {
-            format!("{} (one thread)", bpc_t.describe())
-        }
-    };
+    let (bpc_t, asd) = (&both.cores, &both.result);
     let samples = data.len() as f64;
     println!(
         "{name}: bpc {} ({:.1} MS/s)",
@@ -193,7 +227,7 @@ fn welch_case(
         match peer::run_python_peer("spectra.py", &args(workload)) {
             Ok(run) => {
                 peer::versions(&run);
-                let (ok, agree) = peer::agreement(&asd, &run.result, TOLERANCE);
+                let (ok, agree) = peer::agreement(asd, &run.result, TOLERANCE);
                 verdicts.check(name, ok, &agree);
                 println!("{name}: {peer_name} {}", run.timings.describe());
                 peer::row(
@@ -201,7 +235,7 @@ fn welch_case(
                         "Welch ASD {channels} ch × {} s, {res_hz} Hz",
                         data.len() / channels / FS as usize
                     ),
-                    &bpc_cell(run.timings.median_s()),
+                    &both.cell(how, run.timings.median_s()),
                     &format!("{peer_name} (one thread): {}", run.timings.describe()),
                     &ratio_cell(run.timings.median_s(), bpc_t.median_s(), target),
                     &agree,
@@ -211,7 +245,7 @@ fn welch_case(
             Err(why) => peer::peer_missing(verdicts, name, &why),
         }
     }
-    one_t.median_s()
+    both.one.median_s()
 }
 
 /// The 95 % spectrum and the cumulative RMS of the mean PSD of every channel, from the same
@@ -242,18 +276,16 @@ fn bpc_percentile_rms(data: &[f64], n: usize, parallel: bool) -> Vec<f64> {
 
 fn percentile_case(data: &[f64], file: &TempFile, n: usize, reps: usize, verdicts: &mut Verdicts) {
     let name = "percentile-rms-8ch";
-    let (one_t, one_thread) = Timings::measure(reps, || bpc_percentile_rms(data, n, false));
-    let (bpc_t, result) = Timings::measure(reps, || bpc_percentile_rms(data, n, true));
-    let threads = std::thread::available_parallelism().map_or(1, |t| t.get().min(8));
+    let both = BothWays::measure(reps, threads_for(8), |cores| {
+        bpc_percentile_rms(data, n, cores)
+    });
     println!(
-        "{name}: bpc {} on {threads} threads, {} on one",
-        bpc_t.describe(),
-        one_t.describe()
+        "{name}: bpc {} on up to {} threads, {} on one",
+        both.cores.describe(),
+        both.threads,
+        both.one.describe()
     );
-    assert_eq!(
-        result, one_thread,
-        "the channels on {threads} threads give what they give one after another"
-    );
+    let (bpc_t, result) = (&both.cores, &both.result);
     let args: Vec<String> = [
         "percentile-rms",
         "--input",
@@ -273,7 +305,7 @@ fn percentile_case(data: &[f64], file: &TempFile, n: usize, reps: usize, verdict
     match peer::run_python_peer("spectra.py", &args) {
         Ok(run) => {
             peer::versions(&run);
-            let (ok, agree) = peer::agreement(&result, &run.result, TOLERANCE);
+            let (ok, agree) = peer::agreement(result, &run.result, TOLERANCE);
             verdicts.check(name, ok, &agree);
             println!("{name}: scipy {}", run.timings.describe());
             peer::row(
@@ -281,12 +313,7 @@ fn percentile_case(data: &[f64], file: &TempFile, n: usize, reps: usize, verdict
                     "95 % spectrum + cumulative RMS, 8 ch × {} s, 1 Hz",
                     n / FS as usize
                 ),
-                &format!(
-                    "{} ({threads} threads, a channel each); one thread: {} ({:.2}× SciPy)",
-                    bpc_t.describe(),
-                    one_t.describe(),
-                    run.timings.median_s() / one_t.median_s()
-                ),
+                &both.cell("a channel each", run.timings.median_s()),
                 &format!(
                     "scipy.signal.spectrogram + numpy.percentile (one thread): {}",
                     run.timings.describe()
